@@ -1,0 +1,268 @@
+"""Tracker networks (flax.linen): MLP, the iFSQ encoder-quantizer-decoder policy, MLP actor, critic.
+
+Observation dicts (built by the env; every input dim is read from the arrays, none is hard-coded):
+  ref_window   (..., T, D_ref)  future reference frames M_{t:t+T-1} (spec: T = 10, D_ref = 41)
+  proprio_hist (..., H, D_p)    proprioception history P_{t-H+1:t} (spec: H = 10, D_p = 93)
+  bm           (..., D_bm)      flat BeyondMimic-style observation (MLP baseline actor)
+  privileged   (..., D_priv)    critic observation (asymmetric actor-critic)
+Actors return (mean, log_std, aux): mean (..., A), a state-independent log_std (A,), aux a dict.
+The generator's AdaLN transformer lives in heracles_jax/generator/.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from heracles_jax.quant import check_levels, ifsq_quantize
+
+ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
+    "elu": nn.elu,
+    "relu": nn.relu,
+    "silu": nn.silu,
+    "gelu": nn.gelu,
+    "tanh": nn.tanh,
+}
+
+# Output layers of the action mean and the value start small: the initial policy is then close to
+# mean 0 (the default pose) with the configured std, and the initial value close to 0.
+_SMALL_INIT = nn.initializers.variance_scaling(0.01, "fan_in", "truncated_normal")
+
+
+class MLP(nn.Module):
+    """Dense stack; `features[-1]` is the output width. Optional LayerNorm after each hidden Dense."""
+
+    features: Sequence[int]
+    activation: Callable[[jax.Array], jax.Array] = nn.elu
+    activate_final: bool = False
+    layer_norm: bool = False
+    kernel_init: Callable[..., Any] = nn.initializers.lecun_normal()
+    final_kernel_init: Callable[..., Any] | None = None
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        n = len(self.features)
+        for i, width in enumerate(self.features):
+            last = i == n - 1
+            init = self.kernel_init
+            if last and self.final_kernel_init is not None:
+                init = self.final_kernel_init
+            x = nn.Dense(width, kernel_init=init, name=f"dense_{i}")(x)
+            if not last or self.activate_final:
+                if self.layer_norm:
+                    x = nn.LayerNorm(name=f"ln_{i}")(x)
+                x = self.activation(x)
+        return x
+
+
+def _flatten_last2(x: jax.Array) -> jax.Array:
+    return x.reshape(x.shape[:-2] + (x.shape[-2] * x.shape[-1],))
+
+
+class _ReconDecoder(nn.Module):
+    """MLP(z_q) -> reconstruction with the shape `out_shape` = (T, D) of the reference window."""
+
+    hidden: Sequence[int]
+    activation: Callable[[jax.Array], jax.Array] = nn.elu
+    layer_norm: bool = False
+
+    @nn.compact
+    def __call__(self, z_q: jax.Array, out_shape: tuple[int, int]) -> jax.Array:
+        t, d = out_shape
+        y = MLP(
+            tuple(self.hidden) + (t * d,), activation=self.activation, layer_norm=self.layer_norm, name="mlp"
+        )(z_q)
+        return y.reshape(z_q.shape[:-1] + (t, d))
+
+
+class IFSQPolicy(nn.Module):
+    """Encoder -> iFSQ -> {reconstruction decoder, action decoder} (spec §5, paper Sec. 3.3.2).
+
+    encoder: MLP(flatten(ref_window)) -> z_c (latent_dim); z_q, indices = iFSQ(z_c, levels);
+    recon decoder: MLP(z_q) -> M̂ with ref_window's shape; action decoder: MLP([z_q, flatten(proprio_hist)])
+    -> action mean (action_dim). Gradients reach the encoder from both heads through the straight-through
+    rounding.
+    """
+
+    encoder_hidden: Sequence[int]
+    latent_dim: int
+    levels: int
+    recon_hidden: Sequence[int]
+    action_hidden: Sequence[int]
+    action_dim: int = 29
+    init_log_std: float = 0.0
+    activation: Callable[[jax.Array], jax.Array] = nn.elu
+    layer_norm: bool = False
+
+    def setup(self) -> None:
+        check_levels(self.levels)
+        self.encoder = MLP(
+            tuple(self.encoder_hidden) + (self.latent_dim,), activation=self.activation,
+            layer_norm=self.layer_norm,
+        )
+        self.recon_decoder = _ReconDecoder(self.recon_hidden, activation=self.activation,
+                                           layer_norm=self.layer_norm)
+        self.action_decoder = MLP(
+            tuple(self.action_hidden) + (self.action_dim,), activation=self.activation,
+            layer_norm=self.layer_norm, final_kernel_init=_SMALL_INIT,
+        )
+        self.log_std = self.param("log_std", nn.initializers.constant(self.init_log_std), (self.action_dim,))
+
+    def encode(self, ref_window: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """ref_window (..., T, D) -> (z_c, z_q, indices), each (..., latent_dim)."""
+        z_c = self.encoder(_flatten_last2(ref_window))
+        z_q, indices = ifsq_quantize(z_c, self.levels)
+        return z_c, z_q, indices
+
+    def __call__(self, obs: Mapping[str, jax.Array]) -> tuple[jax.Array, jax.Array, dict[str, jax.Array]]:
+        ref = obs["ref_window"]
+        z_c, z_q, indices = self.encode(ref)
+        recon = self.recon_decoder(z_q, ref.shape[-2:])
+        mean = self.action_decoder(jnp.concatenate([z_q, _flatten_last2(obs["proprio_hist"])], axis=-1))
+        return mean, self.log_std, dict(recon=recon, z_c=z_c, z_q=z_q, indices=indices)
+
+
+class MLPActor(nn.Module):
+    """MLP baseline actor on the flat `bm` observation: (mean, log_std, {})."""
+
+    hidden: Sequence[int]
+    action_dim: int = 29
+    init_log_std: float = 0.0
+    activation: Callable[[jax.Array], jax.Array] = nn.elu
+    layer_norm: bool = False
+
+    @nn.compact
+    def __call__(self, obs: Mapping[str, jax.Array]) -> tuple[jax.Array, jax.Array, dict[str, jax.Array]]:
+        mean = MLP(
+            tuple(self.hidden) + (self.action_dim,), activation=self.activation, layer_norm=self.layer_norm,
+            final_kernel_init=_SMALL_INIT, name="mlp",
+        )(obs["bm"])
+        log_std = self.param("log_std", nn.initializers.constant(self.init_log_std), (self.action_dim,))
+        return mean, log_std, {}
+
+
+class Critic(nn.Module):
+    """Value MLP on the `privileged` observation -> (...,)."""
+
+    hidden: Sequence[int]
+    activation: Callable[[jax.Array], jax.Array] = nn.elu
+    layer_norm: bool = False
+
+    @nn.compact
+    def __call__(self, obs: Mapping[str, jax.Array]) -> jax.Array:
+        v = MLP(
+            tuple(self.hidden) + (1,), activation=self.activation, layer_norm=self.layer_norm,
+            final_kernel_init=_SMALL_INIT, name="mlp",
+        )(obs["privileged"])
+        return v[..., 0]
+
+
+def recon_loss(recon: jax.Array, ref_window: jax.Array) -> jax.Array:
+    """L_rec = (1/T) Σ_k ||m̂_{t+k} − m_{t+k}||², averaged over all leading (batch) dims (spec §5, T = 10)."""
+    per_sample = jnp.mean(jnp.sum(jnp.square(recon - ref_window), axis=-1), axis=-1)
+    return jnp.mean(per_sample)
+
+
+def param_count(params: Any) -> int:
+    """Number of scalars in a parameter pytree (arrays or jax.ShapeDtypeStruct leaves)."""
+    return int(sum(math.prod(np.shape(x)) for x in jax.tree_util.tree_leaves(params)))
+
+
+def _as_widths(name: str, value: Sequence[int]) -> tuple[int, ...]:
+    widths = tuple(int(w) for w in value)
+    if not widths or any(w <= 0 for w in widths):
+        raise ValueError(
+            f"TrackerNetConfig.{name} must be a non-empty sequence of positive ints; got {value!r}"
+        )
+    return widths
+
+
+_MLP_PAPER = (4096, 2048, 1024, 512, 256)  # Tab. 3: MLP actor and MLP critic
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackerNetConfig:
+    """Tracker network sizes. policy "ifsq" -> IFSQPolicy, "mlp" -> MLPActor; critic always Critic.
+
+    Presets: smoke (CPU tests), gpu (one H100), paper. Tab. 3 gives only the MLP baseline sizes; the iFSQ
+    encoder/decoder widths, latent_dim and levels are this project's choice (see `paper`).
+    init_log_std = 0 (std 1 in the scaled action space, BeyondMimic's initial noise std).
+    """
+
+    policy: str = "ifsq"
+    encoder_hidden: tuple[int, ...] = (512, 256)
+    latent_dim: int = 32
+    levels: int = 9
+    recon_hidden: tuple[int, ...] = (256, 512)
+    action_hidden: tuple[int, ...] = (512, 256, 128)
+    mlp_actor_hidden: tuple[int, ...] = (512, 256, 128)
+    critic_hidden: tuple[int, ...] = (512, 256, 128)
+    init_log_std: float = 0.0
+    action_dim: int = 29
+    activation: str = "elu"
+    layer_norm: bool = False
+
+    def __post_init__(self) -> None:
+        if self.policy not in ("ifsq", "mlp"):
+            raise ValueError(f"TrackerNetConfig.policy must be 'ifsq' or 'mlp'; got {self.policy!r}")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(
+                f"TrackerNetConfig.activation must be one of {sorted(ACTIVATIONS)}; got {self.activation!r}"
+            )
+        check_levels(self.levels)
+        for name in ("encoder_hidden", "recon_hidden", "action_hidden", "mlp_actor_hidden", "critic_hidden"):
+            object.__setattr__(self, name, _as_widths(name, getattr(self, name)))
+        if self.latent_dim <= 0 or self.action_dim <= 0:
+            raise ValueError(
+                f"TrackerNetConfig latent_dim and action_dim must be positive; got {self.latent_dim}, "
+                f"{self.action_dim}"
+            )
+
+    @classmethod
+    def smoke(cls, policy: str = "ifsq") -> TrackerNetConfig:
+        """Tiny networks for CPU tests (compile and run in seconds)."""
+        return cls(policy=policy, encoder_hidden=(64,), latent_dim=8, levels=5, recon_hidden=(64,),
+                   action_hidden=(64, 64), mlp_actor_hidden=(64, 64), critic_hidden=(64, 64))
+
+    @classmethod
+    def gpu(cls, policy: str = "ifsq") -> TrackerNetConfig:
+        """Moderate networks for one H100."""
+        return cls(policy=policy)
+
+    @classmethod
+    def paper(cls, policy: str = "ifsq") -> TrackerNetConfig:
+        """Paper sizes. MLP actor/critic from Tab. 3; the critic of the iFSQ tracker is not given and uses
+        the same Tab. 3 critic. iFSQ sizes (not in the paper): encoder [1024, 512] -> d = 32 channels with
+        L = 9 (K = 4): step 2/(L-1) = 0.25 in the bounded space keeps the token precise enough for tracking
+        while each channel's 9 bins stay populated (per-channel perplexity is still measurable); 9**9 < 2**31
+        lets nine channels pack into one int32 code word. Decoders mirror the encoder / widen toward the
+        action: recon [512, 1024], action [1024, 512, 256].
+        """
+        return cls(policy=policy, encoder_hidden=(1024, 512), latent_dim=32, levels=9,
+                   recon_hidden=(512, 1024), action_hidden=(1024, 512, 256), mlp_actor_hidden=_MLP_PAPER,
+                   critic_hidden=_MLP_PAPER)
+
+
+def make_tracker_networks(cfg: TrackerNetConfig) -> tuple[nn.Module, nn.Module]:
+    """Builds (actor, critic) modules from the config."""
+    act = ACTIVATIONS[cfg.activation]
+    if cfg.policy == "ifsq":
+        actor: nn.Module = IFSQPolicy(
+            encoder_hidden=cfg.encoder_hidden, latent_dim=cfg.latent_dim, levels=cfg.levels,
+            recon_hidden=cfg.recon_hidden, action_hidden=cfg.action_hidden, action_dim=cfg.action_dim,
+            init_log_std=cfg.init_log_std, activation=act, layer_norm=cfg.layer_norm,
+        )
+    else:
+        actor = MLPActor(
+            hidden=cfg.mlp_actor_hidden, action_dim=cfg.action_dim, init_log_std=cfg.init_log_std,
+            activation=act, layer_norm=cfg.layer_norm,
+        )
+    critic = Critic(hidden=cfg.critic_hidden, activation=act, layer_norm=cfg.layer_norm)
+    return actor, critic
