@@ -1,0 +1,117 @@
+"""`make bench`: throughput of raw MJX physics, the tracking env, PPO training and the generator.
+
+Prints one JSON line per configuration. Ratios are always against raw `mjx.step` on the same model,
+batch and impl, measured in the same process. Examples:
+  python -m heracles_jax.bench                                   # CPU defaults (small batch)
+  python -m heracles_jax.bench --envs 4096 16384 --impl jax warp --what raw env train
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from heracles_jax import robot, sim
+
+
+def _time(fn: Callable, *args, repeats: int = 3) -> tuple[float, float]:
+    """(compile+first-run seconds, best steady-state seconds) of a jitted fn."""
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t0
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t0)
+    return first, best
+
+
+def randomized_model(mx, key: jax.Array, num_envs: int):
+    """Per-env floor friction and CoM offsets as a batched model (the DR fields the env randomizes)."""
+    k1, k2 = jax.random.split(key)
+    fr = jax.random.uniform(k1, (num_envs,), minval=0.3, maxval=1.6)
+    friction = jnp.broadcast_to(mx.geom_friction, (num_envs, *mx.geom_friction.shape))
+    friction = friction.at[:, :, 0].set(fr[:, None])
+    ipos = mx.body_ipos + jax.random.uniform(k2, (num_envs, *mx.body_ipos.shape), minval=-0.02, maxval=0.02)
+    bm = mx.tree_replace({"geom_friction": friction, "body_ipos": ipos})
+    axes = jax.tree_util.tree_map(lambda _: None, mx).tree_replace({"geom_friction": 0, "body_ipos": 0})
+    return bm, axes
+
+
+def bench_raw(num_envs: int, impl: str, steps: int, dr: bool, seed: int = 0) -> dict:
+    """Raw physics: `steps` control steps (4 physics steps each) from the default pose, targets held."""
+    m = robot.load_mj_model()
+    s = robot.robot_spec(m)
+    mx = sim.put_model(m, impl=impl)
+    q0 = jnp.asarray(s.default_qpos, jnp.float32)
+    key = jax.random.PRNGKey(seed)
+    qs = q0 + jnp.zeros((num_envs, 1)).at[:, 7:].set(0.0)
+    qs = qs.at[:, 7:].add(0.1 * jax.random.normal(key, (num_envs, robot.NUM_JOINTS)))
+    ctrl = qs[:, 7:]
+    if dr:
+        bm, axes = randomized_model(mx, key, num_envs)
+    else:
+        bm, axes = mx, None
+    data = jax.jit(jax.vmap(lambda m_, q: sim.make_data(m_, q, impl=impl), in_axes=(axes, 0)))(bm, qs)
+
+    @jax.jit
+    def run(d, bm):
+        def one(m_, d_, c):
+            return jax.lax.fori_loop(0, steps, lambda _, x: sim.control_step(m_, x, c), d_)
+
+        return jax.vmap(one, in_axes=(axes, 0, 0))(bm, d, ctrl)
+
+    first, best = _time(run, data, bm)
+    rate = num_envs * steps / best
+    return dict(what="raw", impl=impl, envs=num_envs, dr=dr, control_steps_per_s=rate,
+                physics_steps_per_s=4 * rate, compile_s=first - best)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--envs", type=int, nargs="+", default=[64])
+    p.add_argument("--impl", nargs="+", default=["jax"], choices=sim.IMPLS)
+    p.add_argument("--steps", type=int, default=10, help="control steps per timed call")
+    p.add_argument("--what", nargs="+", default=["raw", "env"], choices=["raw", "env", "train", "generator"])
+    p.add_argument("--dr", action="store_true", help="randomize friction and CoM in the raw benchmark")
+    a = p.parse_args(argv)
+    device = jax.devices()[0].device_kind
+    for impl in a.impl:
+        for n in a.envs:
+            raw = None
+            if "raw" in a.what or "env" in a.what or "train" in a.what:
+                raw = bench_raw(n, impl, a.steps, a.dr)
+                print(json.dumps({**raw, "device": device}), flush=True)
+            if "env" in a.what:
+                try:
+                    from envs.bench import bench_env
+                except ImportError:
+                    continue
+                r = bench_env(n, impl, a.steps)
+                r["ratio_to_raw"] = r["control_steps_per_s"] / raw["control_steps_per_s"]
+                print(json.dumps({**r, "device": device}), flush=True)
+            if "train" in a.what:
+                try:
+                    from train.bench import bench_train
+                except ImportError:
+                    continue
+                r = bench_train(n, impl)
+                r["ratio_to_raw"] = r["env_steps_per_s"] / raw["control_steps_per_s"]
+                print(json.dumps({**r, "device": device}), flush=True)
+    if "generator" in a.what:
+        try:
+            from heracles_jax.generator.bench import bench_generator
+        except ImportError:
+            return
+        for r in bench_generator():
+            print(json.dumps({**r, "device": device}), flush=True)
+
+
+if __name__ == "__main__":
+    main()
