@@ -1,0 +1,120 @@
+"""Batch build: motion files/folders -> validated, resampled clips -> library.
+
+A batch stops at the first bad file (raising its `MotionFormatError`) unless ``skip_bad``; either way the
+report lists every file skipped and why, and every warning (e.g. joints clipped to the model's limits).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from collections.abc import Callable, Iterable
+
+import mujoco
+
+from heracles_jax import robot
+from heracles_jax.motion import formats, process
+from heracles_jax.motion.library import Clip, LibraryMeta, MotionLibrary, library_from_clips
+from heracles_jax.motion.validate import JointLimits, MotionFormatError, validate_motion
+
+
+@dataclasses.dataclass(frozen=True)
+class BuildConfig:
+    """How files become a library."""
+
+    fps: float = process.CONTROL_FPS  # library (control) rate
+    bin_seconds: float = 1.0  # adaptive-sampling bin length
+    source_fps: float | None = None  # rate of files that carry none (CSV default: 30)
+    skip_bad: bool = False  # skip bad files (listed in the report) instead of stopping
+    interp: process.Interp = "linear"  # positions and joints; root orientation always slerp
+    fk: str = "mjx"  # "mjx" or "host"
+
+    @property
+    def bin_frames(self) -> int:
+        return max(1, int(round(self.bin_seconds * self.fps)))
+
+
+@dataclasses.dataclass
+class BuildReport:
+    """What a batch read: files, clips, skipped files (path, problem) and warnings."""
+
+    files: list[str] = dataclasses.field(default_factory=list)
+    clips: int = 0
+    skipped: list[tuple[str, str]] = dataclasses.field(default_factory=list)
+    warnings: list[str] = dataclasses.field(default_factory=list)
+
+    def summary(self) -> str:
+        lines = [f"read {len(self.files)} files, {self.clips} clips; skipped {len(self.skipped)}"]
+        lines += [f"  skipped {p}: {why}" for p, why in self.skipped]
+        lines += [f"  warning: {w}" for w in self.warnings]
+        return "\n".join(lines)
+
+
+def load_clips(
+    sources: Iterable[str | pathlib.Path],
+    cfg: BuildConfig = BuildConfig(),
+    *,
+    mj_model: mujoco.MjModel | None = None,
+    log: Callable[[str], None] | None = None,
+) -> tuple[list[Clip], BuildReport]:
+    """Read, validate and resample every motion under `sources` (files or folders)."""
+    m = robot.load_mj_model() if mj_model is None else mj_model
+    limits = JointLimits.from_model(m)
+    report = BuildReport()
+    clips: list[Clip] = []
+    try:
+        paths = formats.discover(sources)
+    except MotionFormatError as e:
+        if not cfg.skip_bad:
+            raise
+        report.skipped.append((e.path, e.problem))
+        paths = formats.discover(s for s in sources if pathlib.Path(s).exists())
+    for path in paths:
+        try:
+            raws = formats.read_motion(path, cfg.source_fps)
+            new = []
+            for raw in raws:
+                raw, warns = validate_motion(raw, limits)
+                qpos = process.resample(raw, cfg.fps, cfg.interp)
+                cat = raw.category or formats.category_from_name(raw.name)
+                new.append(Clip(raw.name, cat, str(path), qpos))
+                report.warnings.extend(warns)
+        except MotionFormatError as e:
+            if not cfg.skip_bad:
+                raise
+            report.skipped.append((e.path, e.problem))
+            if log:
+                log(f"skipped {e}")
+            continue
+        report.files.append(str(path))
+        clips.extend(new)
+    report.clips = len(clips)
+    if not clips:
+        raise MotionFormatError(", ".join(str(s) for s in sources), "no usable motion clips found")
+    return _unique_names(clips), report
+
+
+def _unique_names(clips: list[Clip]) -> list[Clip]:
+    """Suffix repeated clip names with #2, #3, ... (names are lookup keys)."""
+    seen: dict[str, int] = {}
+    out = []
+    for c in clips:
+        k = seen.get(c.name, 0) + 1
+        seen[c.name] = k
+        out.append(c if k == 1 else dataclasses.replace(c, name=f"{c.name}#{k}"))
+    return out
+
+
+def build_library(
+    sources: Iterable[str | pathlib.Path],
+    cfg: BuildConfig = BuildConfig(),
+    *,
+    mj_model: mujoco.MjModel | None = None,
+    log: Callable[[str], None] | None = None,
+) -> tuple[MotionLibrary, LibraryMeta, BuildReport]:
+    """Files/folders -> library (see `load_clips` and `library.library_from_clips`)."""
+    m = robot.load_mj_model() if mj_model is None else mj_model
+    sources = list(sources)
+    clips, report = load_clips(sources, cfg, mj_model=m, log=log)
+    lib, meta = library_from_clips(clips, fps=cfg.fps, bin_frames=cfg.bin_frames, fk=cfg.fk, mj_model=m)
+    return lib, meta, report
