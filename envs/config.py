@@ -1,0 +1,85 @@
+"""Configuration of the G1 motion-tracking env: frozen dataclasses with named presets."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from heracles_jax.rewards import RewardConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class RandomizationConfig:
+    """Domain randomization (spec Tab. 1b). MuJoCo has one friction coefficient per geom: we sample it in
+    the static range and apply it to the floor and all robot geoms (MuJoCo takes the max of the pair).
+    The paper's CoM x range (±0.5 m) is far outside the torso; we use ±0.025 m (BeyondMimic's torso range)
+    for x and ±0.05 m for y, z by default — the paper's figure is an upper bound (spec §4)."""
+
+    enabled: bool = True
+    friction: tuple[float, float] = (0.3, 1.6)
+    com_offset: tuple[float, float, float] = (0.025, 0.05, 0.05)
+    com_body: str = "torso_link"
+    default_joint_offset: float = 0.01
+    ref_joint_pos: float = 0.01
+    ref_angvel: float = 0.2
+    ref_root_rot: float = 0.05
+    push: bool = True
+    push_interval_s: tuple[float, float] = (1.0, 3.0)
+    push_linvel: tuple[float, float, float] = (0.5, 0.5, 0.2)
+    push_angvel: tuple[float, float, float] = (0.52, 0.52, 0.78)
+
+
+@dataclasses.dataclass(frozen=True)
+class ObsNoiseConfig:
+    """Uniform observation noise half-widths on the actor's proprioception (0 disables)."""
+
+    scale: float = 1.0
+    gravity: float = 0.05
+    angvel: float = 0.2
+    joint_pos: float = 0.01
+    joint_vel: float = 1.5
+
+
+@dataclasses.dataclass(frozen=True)
+class TerminationConfig:
+    """Failure terminations (relative to the reference); clip end is a truncation, never a failure."""
+
+    root_height: float = 0.25  # |z − z_ref| (m)
+    root_tilt: float = 0.8  # |g_z − g_z,ref| of projected gravity (BeyondMimic's orientation test)
+    end_effector_height: float = 0.25  # |z − z_ref| of feet and hands (m)
+    min_steps: int = 2  # no failure in the first steps after a reset
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    impl: str = "jax"
+    substeps: int = 4  # 4 × 5 ms physics per 50 Hz control step (spec §3)
+    max_episode_steps: int = 500  # 10 s, then truncation
+    history: int = 10
+    window: int = 10
+    height_obs: bool = False  # the "+H" variant: root height appended to every reference frame
+    bm_obs: bool = False  # add the BeyondMimic-style 'bm' observation (MLP baseline)
+    anchor_frame: str = "body"  # e_root frame (heracles_jax.observations)
+    undesired_contact_height: float = 0.5  # body contacts count as undesired while the ref root is above this
+    contact_margin: float = 0.005  # a geom whose lowest point is within this of the floor is in contact
+    reward: RewardConfig = RewardConfig()
+    randomization: RandomizationConfig = RandomizationConfig()
+    noise: ObsNoiseConfig = ObsNoiseConfig()
+    termination: TerminationConfig = TerminationConfig()
+
+    @classmethod
+    def smoke(cls, **kw) -> EnvConfig:
+        return cls(max_episode_steps=100, **kw)
+
+    @classmethod
+    def gpu(cls, **kw) -> EnvConfig:
+        return cls(impl="warp", **kw)
+
+    @classmethod
+    def paper(cls, **kw) -> EnvConfig:
+        return cls(impl="warp", **kw)
+
+    @classmethod
+    def preset(cls, name: str, **kw) -> EnvConfig:
+        if name not in ("smoke", "gpu", "paper"):
+            raise ValueError(f"unknown env preset {name!r} (smoke | gpu | paper)")
+        return getattr(cls, name)(**kw)
