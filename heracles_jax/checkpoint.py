@@ -97,6 +97,12 @@ def _manager(
     return ocp.CheckpointManager(pathlib.Path(directory).absolute(), options=options, item_handlers=handlers)
 
 
+def _fill_empty(tree: Any) -> Any:
+    """Orbax refuses zero-size arrays (e.g. mjx.Data.act of a model without activations): store a
+    one-element stand-in; `restore` puts the target's empty leaf back."""
+    return jax.tree.map(lambda x: np.zeros((1,), x.dtype) if np.size(x) == 0 else x, tree)
+
+
 def save(
     directory: str | os.PathLike, step: int, state: Any, config: Any, keep: int = 3
 ) -> pathlib.Path:
@@ -110,7 +116,7 @@ def save(
     try:
         if step in mngr.all_steps():
             raise ValueError(f"checkpoint step {step} already exists in {directory}")
-        args = ocp.args.Composite(state=ocp.args.StandardSave(state), config=ocp.args.JsonSave(cfg))
+        args = ocp.args.Composite(state=ocp.args.StandardSave(_fill_empty(state)), config=ocp.args.JsonSave(cfg))
         mngr.save(int(step), args=args)
         mngr.wait_until_finished()
     finally:
@@ -227,10 +233,11 @@ def restore(
                     f"config of checkpoint {where} differs from the current run's: {_listing(diffs)}"
                 )
         meta = mngr.item_metadata(step)["state"]
-        _check_tree(getattr(meta, "tree", meta), target_like, where)
-        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target_like)
+        filled = _fill_empty(target_like)
+        _check_tree(getattr(meta, "tree", meta), filled, where)
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, filled)
         out = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract)))
-        return out["state"]
+        return jax.tree.map(lambda t, x: t if np.size(t) == 0 else x, target_like, out["state"])
     finally:
         mngr.close()
 

@@ -32,15 +32,17 @@ Data parallelism: jax.shard_map over a 1-D mesh (axis "dev") of `devices` (defau
 Envs (env_state, per-env returns) are split along their leading dim; params, optimizer states,
 normalizer, sampler, lr factor and key are replicated. Every reduction that defines the update is
 global: the loss on each device is its share of the global minibatch loss (sums divided by the global
-sample count), gradients are psum'd (the params are pcast to "varying" before jax.grad so the grads are
+sample count), gradients are psum'd (shard_map runs with check_vma=False, so the grads are
 local and the psum explicit), advantage normalization, KL, normalizer and sampler statistics are psum'd.
 Policy noise is drawn per env from fold_in(key, global env index), so a rollout does not depend on the
 device count. num_envs must divide by the device count and the per-device samples by num_minibatches.
 One device runs the same code on a 1-device mesh.
 
 Env protocol (train.toy_env is a small example): env.num_envs, env.num_bins, env.action_size;
-env.reset(key, bin_probs) -> State for all num_envs envs (called once, outside shard_map, under jit with
-sharded outputs); env.step(state, action, bin_probs) -> State, auto-resetting finished envs; step must
+env.reset(key, bin_probs, params) -> State for all num_envs envs (called once, outside shard_map, under jit
+with sharded outputs); env.step(state, action, bin_probs, params) -> State, auto-resetting finished envs,
+where `params` is the `env_params` pytree given to make_train_fns (replicated; e.g. the motion library),
+passed as a jit argument so large arrays are not baked into the compiled program; step must
 derive its batch size from the state (it runs on the per-device slice). State fields obs (dict), reward,
 done, truncation, metrics (dict), info with 'episode_bin', 'episode_score', 'episode_length' valid where
 done. An optional env attribute `bin_clip` (num_bins,) ints tells the sampler which bins belong to the
@@ -324,10 +326,10 @@ def _optimizer(cfg: PPOConfig, lr: float) -> optax.GradientTransformation:
 
 
 def _to_varying(tree: Any) -> Any:
-    """Mark replicated values as per-device ("varying") inside shard_map, so grads w.r.t. them are local."""
-    if hasattr(jax.lax, "pcast"):
-        return jax.lax.pcast(tree, AXIS, to="varying")
-    return jax.lax.pvary(tree, AXIS)  # older JAX spelling
+    """Identity: the shard_map runs with check_vma=False (MJX's solver uses lax.cond with constants that
+    the varying-axis type check rejects), so grads w.r.t. replicated params are already per-device and
+    the explicit psum below is the only reduction."""
+    return tree
 
 
 def _global_norm(tree: Any) -> jax.Array:
@@ -382,6 +384,7 @@ def make_train_fns(
     sampler_cfg: sampler_lib.SamplerConfig | None = None,
     bin_clip: jax.Array | None = None,
     devices: Sequence[jax.Device] | None = None,
+    env_params: Any = None,
 ) -> tuple[InitFn, IterationFn]:
     """Build (init_fn(key) -> TrainState, iteration_fn(TrainState) -> (TrainState, metrics)).
 
@@ -429,7 +432,7 @@ def make_train_fns(
         return jax.lax.psum(x, AXIS)
 
     # ---------------------------------------------------------------- per-device iteration body
-    def iteration(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+    def iteration(ts: TrainState, env_params: Any) -> tuple[TrainState, dict[str, jax.Array]]:
         key, k_roll, k_sgd = jax.random.split(ts.key, 3)
         probs = sampler_lib.probabilities(ts.sampler, sampler_cfg)
         env_index = jax.lax.axis_index(AXIS) * local_envs + jnp.arange(local_envs)
@@ -442,7 +445,7 @@ def make_train_fns(
             keys = jax.vmap(lambda i: jax.random.fold_in(step_key, i))(env_index)
             noise = jax.vmap(lambda k: jax.random.normal(k, mean.shape[1:], mean.dtype))(keys)
             action = mean + jnp.exp(log_std) * noise
-            nxt = env.step(env_state, action, probs)
+            nxt = env.step(env_state, action, probs, env_params)
             ret = ep_ret + nxt.reward
             info = nxt.info
             tr = dict(
@@ -559,14 +562,20 @@ def make_train_fns(
             metrics[f"env/{k}"] = psum(jnp.sum(v.astype(jnp.float32))) / (n_steps * per_step)
         return new_ts, metrics
 
-    sharded_iteration = jax.shard_map(iteration, mesh=mesh, in_specs=(specs,), out_specs=(specs, P()))
-    iteration_fn = jax.jit(sharded_iteration, donate_argnums=0)
+    sharded_iteration = jax.shard_map(
+        iteration, mesh=mesh, in_specs=(specs, P()), out_specs=(specs, P()), check_vma=False
+    )
+    jitted_iteration = jax.jit(sharded_iteration, donate_argnums=0)
+
+    def iteration_fn(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        # env_params (e.g. the motion library) is a jit argument, not a constant baked into the program.
+        return jitted_iteration(ts, env_params)
 
     # ---------------------------------------------------------------- init
-    def init_state(key: jax.Array) -> TrainState:
+    def init_state(key: jax.Array, env_params: Any) -> TrainState:
         k_env, k_actor, k_critic, k_state = jax.random.split(key, 4)
         sampler_state = sampler_lib.init(num_bins, sampler_cfg, bin_clip)
-        env_state = env.reset(k_env, sampler_lib.probabilities(sampler_state, sampler_cfg))
+        env_state = env.reset(k_env, sampler_lib.probabilities(sampler_state, sampler_cfg), env_params)
         for leaf in jax.tree.leaves(env_state):
             if leaf.ndim == 0 or leaf.shape[0] != cfg.num_envs:
                 raise ValueError(
@@ -599,11 +608,11 @@ def make_train_fns(
         """Fresh TrainState from a raw uint32 PRNG key (typed keys are converted), placed on the mesh."""
         if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
             key = jax.random.key_data(key)
-        shapes = jax.eval_shape(init_state, key)
+        shapes = jax.eval_shape(init_state, key, env_params)
         shardings = jax.tree.map(
             lambda spec, sub: jax.tree.map(lambda _: rep if spec == P() else shard, sub),
             specs, shapes, is_leaf=lambda s: isinstance(s, P),
         )
-        return jax.jit(init_state, out_shardings=shardings)(key)
+        return jax.jit(init_state, out_shardings=shardings)(key, env_params)
 
     return init_fn, iteration_fn

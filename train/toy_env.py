@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -80,7 +81,7 @@ class PointMassEnv:
         phase = (t.astype(jnp.float32) / self.cfg.episode_length)[:, None]
         return {"state": jnp.concatenate([pos, vel], axis=-1), "phase": phase}
 
-    def reset(self, key: jax.Array, bin_probs: jax.Array) -> State:
+    def reset(self, key: jax.Array, bin_probs: jax.Array, params: Any = None) -> State:
         """All envs start a new episode; with `random_start_time` at a random step in [0, T), which
         desynchronises the truncations of the batch."""
         n = self.num_envs
@@ -98,7 +99,7 @@ class PointMassEnv:
         metrics = {"dist": jnp.linalg.norm(pos, axis=-1)}
         return State(self._obs(pos, vel, t), zeros, zeros, zeros, metrics, info)
 
-    def step(self, state: State, action: jax.Array, bin_probs: jax.Array) -> State:
+    def step(self, state: State, action: jax.Array, bin_probs: jax.Array, params: Any = None) -> State:
         c = self.cfg
         info = state.info
         a = jnp.clip(action, -1.0, 1.0)
