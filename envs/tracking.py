@@ -76,6 +76,7 @@ class TrackingEnv:
         self.mj_model = robot.load_mj_model()
         self.spec = robot.robot_spec(self.mj_model)
         self.mx = sim.put_model(self.mj_model, impl=cfg.impl)
+        self._blank = sim.blank_data(self.mj_model, cfg.impl)
         self.action_size = robot.NUM_JOINTS
         self.control_dt = cfg.substeps * float(self.mj_model.opt.timestep)
         s, m = self.spec, self.mj_model
@@ -250,7 +251,7 @@ class TrackingEnv:
         n = self.num_envs
         lib = params.lib
         q0 = jnp.asarray(self.spec.default_qpos, jnp.float32)
-        data = jax.vmap(lambda _: sim.make_data(self.mx, q0, impl=self.cfg.impl))(jnp.arange(n))
+        data = jax.vmap(lambda _: sim.make_data(self.mx, q0, impl=self.cfg.impl, blank=self._blank))(jnp.arange(n))
         keys = jax.random.split(key, n)
         data, obs, info = jax.vmap(self._reset_one, in_axes=(0, 0, None, None))(keys, data, bin_probs, lib)
         zeros = jnp.zeros(n)

@@ -58,7 +58,8 @@ def bench_raw(num_envs: int, impl: str, steps: int, dr: bool, seed: int = 0) -> 
         bm, axes = randomized_model(mx, key, num_envs)
     else:
         bm, axes = mx, None
-    data = jax.jit(jax.vmap(lambda m_, q: sim.make_data(m_, q, impl=impl), in_axes=(axes, 0)))(bm, qs)
+    blank = sim.blank_data(m, impl)
+    data = jax.jit(jax.vmap(lambda m_, q: sim.make_data(m_, q, impl=impl, blank=blank), in_axes=(axes, 0)))(bm, qs)
 
     @jax.jit
     def run(d, bm):

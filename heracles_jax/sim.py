@@ -30,11 +30,21 @@ def put_model(mj_model: mujoco.MjModel | None = None, impl: str = "jax") -> mjx.
     return mjx.put_model(mj_model, impl=impl)
 
 
-def make_data(mx: mjx.Model, qpos: jax.Array, qvel: jax.Array | None = None, impl: str = "jax") -> mjx.Data:
-    """Data at a given state with kinematics computed (single env; vmap for batches)."""
-    d = mjx.make_data(mx, impl=impl) if impl == "warp" else mjx.make_data(mx)
+def blank_data(mj_model: mujoco.MjModel, impl: str = "jax") -> mjx.Data:
+    """An empty Data for `impl` (call outside jit/vmap; MJX-warp builds Data from the MjModel only)."""
+    return mjx.make_data(mj_model, impl=impl)
+
+
+def make_data(mx: mjx.Model, qpos: jax.Array, qvel: jax.Array | None = None, impl: str = "jax",
+              blank: mjx.Data | None = None) -> mjx.Data:
+    """Data at a given state with kinematics computed (single env; vmap for batches). `blank` is a
+    `blank_data(...)` to start from (required for impl='warp')."""
+    if blank is None:
+        if impl == "warp":
+            raise ValueError("impl='warp' needs blank=sim.blank_data(mj_model, 'warp') (built outside jit)")
+        blank = mjx.make_data(mx)
     qvel = jnp.zeros(mx.nv) if qvel is None else qvel
-    d = d.replace(qpos=qpos, qvel=qvel, ctrl=qpos[7:])
+    d = blank.replace(qpos=qpos, qvel=qvel, ctrl=qpos[7:])
     return mjx.forward(mx, d)
 
 
