@@ -29,7 +29,7 @@ from heracles_jax import sampler as sampler_lib
 from heracles_jax.motion import load_motions
 from train import ppo
 
-CURVES = ("episode/score", "episode/length", "reward/mean", "env/track/joint_err", "env/terminated", "loss/aux",
+CURVES = ("episode/return", "episode/length", "episode/score", "reward/mean_step", "env/track/joint_err", "env/terminated", "loss/aux",
           "lr/factor", "sampler/entropy", "env/nonfinite")
 
 
@@ -52,8 +52,10 @@ class TrackerConfig:
     def preset_config(cls, name: str, policy: str = "ifsq") -> TrackerConfig:
         bm = policy == "mlp"
         if name == "smoke":
-            return cls(preset=name, policy=policy, env=EnvConfig.smoke(bm_obs=bm),
-                       net=networks.TrackerNetConfig.smoke(policy))
+            # CPU minutes: a smaller initial action noise (std 0.37 instead of 1) so that the action-rate
+            # penalty does not dominate the first iterations of such a short run.
+            net = dataclasses.replace(networks.TrackerNetConfig.smoke(policy), init_log_std=-1.0)
+            return cls(preset=name, policy=policy, iterations=80, env=EnvConfig.smoke(bm_obs=bm), net=net)
         if name == "gpu":
             return cls(preset=name, policy=policy, iterations=3000, checkpoint_every=200, log_every=10,
                        env=EnvConfig.gpu(bm_obs=bm), ppo=dataclasses.replace(ppo.PPOConfig.gpu(), num_envs=16384),
@@ -133,13 +135,21 @@ def export(out: pathlib.Path, ts: Any, cfg: TrackerConfig, meta) -> pathlib.Path
     return checkpoint.export_policy(out / "policy.msgpack", ts.actor_params, ts.normalizer, conf)
 
 
-def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bool = False) -> Any:
+def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bool = False,
+          overwrite: bool = False) -> Any:
+    ckpt_dir = out / "ckpt"
+    if not resume and checkpoint.latest_step(ckpt_dir) is not None:
+        if not overwrite:
+            raise SystemExit(f"{out} already holds a tracker run; continue it with --resume {out}, "
+                             f"or pass --overwrite to start over there")
+        import shutil
+
+        shutil.rmtree(ckpt_dir)
     out.mkdir(parents=True, exist_ok=True)
     conf = checkpoint.config_to_dict(cfg)
     (out / "config.json").write_text(json.dumps(conf, indent=2))
     env, params, init_fn, iteration_fn, actor, meta = build(cfg)
     ts = init_fn(jax.random.PRNGKey(cfg.seed))
-    ckpt_dir = out / "ckpt"
     start = 0
     if resume and checkpoint.latest_step(ckpt_dir) is not None:
         ts = checkpoint.restore(ckpt_dir, ts, config=conf, ignore_config_keys=("iterations",))
@@ -167,7 +177,7 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
             if not quiet:
                 extra = (f"score {row.get('episode/score', float('nan')):.3f} "
                          f"len {row.get('episode/length', float('nan')):.1f} "
-                         f"reward {row.get('reward/mean', float('nan')):.3f}")
+                         f"reward {row.get('reward/mean_step', float('nan')):.3f}")
                 rest = (cfg.iterations - done) * steps_per_it
                 print(runlog.progress_line(done * steps_per_it, cfg.iterations * steps_per_it, rate,
                                            now - t_start, extra) + ("" if rest else " done"), flush=True)
@@ -180,7 +190,7 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
     return ts
 
 
-def parse(argv: list[str] | None = None) -> tuple[TrackerConfig, pathlib.Path, bool]:
+def parse(argv: list[str] | None = None) -> tuple[TrackerConfig, pathlib.Path, bool, bool]:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="smoke", choices=["smoke", "gpu", "paper"])
     p.add_argument("--policy", default="ifsq", choices=["ifsq", "mlp"])
@@ -193,6 +203,7 @@ def parse(argv: list[str] | None = None) -> tuple[TrackerConfig, pathlib.Path, b
     p.add_argument("--checkpoint-every", type=int, default=None)
     p.add_argument("--out", default="runs/tracker")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR (its config.json)")
+    p.add_argument("--overwrite", action="store_true", help="start over in an --out that holds a run")
     a = p.parse_args(argv)
     if a.resume:
         out = pathlib.Path(a.resume)
@@ -216,12 +227,12 @@ def parse(argv: list[str] | None = None) -> tuple[TrackerConfig, pathlib.Path, b
     if a.iterations is not None or a.steps is not None:
         n = a.iterations if a.iterations is not None else -(-a.steps // (cfg.ppo.num_envs * cfg.ppo.rollout_len))
         cfg = dataclasses.replace(cfg, iterations=n)
-    return cfg, out, a.resume is not None
+    return cfg, out, a.resume is not None, a.overwrite
 
 
 def main(argv: list[str] | None = None) -> None:
-    cfg, out, resume = parse(argv)
-    train(cfg, out, resume=resume)
+    cfg, out, resume, overwrite = parse(argv)
+    train(cfg, out, resume=resume, overwrite=overwrite)
 
 
 if __name__ == "__main__":
