@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test lint bench
+.PHONY: install test lint bench train-tracker train-generator eval
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -21,4 +21,14 @@ lint: $(STAMP)
 	$(PY) -m ruff check .
 
 bench: $(STAMP)
-	$(PY) -m heracles_jax.bench
+	$(PY) -m heracles_jax.bench $(ARGS)
+
+# Pass extra flags with ARGS, e.g. make train-tracker ARGS="--preset gpu --motions data_cache/train_real.npz"
+train-tracker: $(STAMP)
+	$(PY) -m train.tracker $(ARGS)
+
+train-generator: $(STAMP)
+	$(PY) -m train.generator $(ARGS)
+
+eval: $(STAMP)
+	$(PY) -m eval.sim2sim $(ARGS)

@@ -81,6 +81,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--steps", type=int, default=10, help="control steps per timed call")
     p.add_argument("--what", nargs="+", default=["raw", "env"], choices=["raw", "env", "train", "generator"])
     p.add_argument("--dr", action="store_true", help="randomize friction and CoM in the raw benchmark")
+    p.add_argument("--generator-batch", type=int, default=256, help="batch of the batched-replan benchmark")
     a = p.parse_args(argv)
     device = jax.devices()[0].device_kind
     for impl in a.impl:
@@ -106,12 +107,15 @@ def main(argv: list[str] | None = None) -> None:
                 r["ratio_to_raw"] = r["env_steps_per_s"] / raw["control_steps_per_s"]
                 print(json.dumps({**r, "device": device}), flush=True)
     if "generator" in a.what:
-        try:
-            from heracles_jax.generator.bench import bench_generator
-        except ImportError:
-            return
-        for r in bench_generator():
-            print(json.dumps({**r, "device": device}), flush=True)
+        from heracles_jax.generator import bench as gbench
+
+        presets = ("small", "paper") if device == "cpu" else ("small", "gpu", "paper")
+        rep = gbench.bench_replan(presets, batch_size=a.generator_batch)
+        for name in presets:
+            print(json.dumps({"what": "generator_replan", "preset": name, **rep[name], "batch": a.generator_batch,
+                              "device": device}), flush=True)
+        for name in presets[:2]:
+            print(json.dumps({"what": "generator_train", **gbench.bench_train(name), "device": device}), flush=True)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,102 @@
+"""The Heracles closed loop: the generator replans the tracker's reference buffer at 25 Hz.
+
+Every `replan_every` (N_exec = 2) control steps, at step t, the planner reads the robot's current pose p_t
+(root position, root orientation, joints: the generator's 38-D or 35-D state is built from it by
+`heracles_jax.generator.flow.plan_one`) and a reference frame of the clip, and returns dense 50 Hz frames
+over the next horizon (H = 10 frames = 0.2 s): plan frame j is the reference for time t + j, frame 0 being
+the current state (inpainted). These frames fill the reference buffer; the tracker's window at step
+t + i (0 <= i < N_exec) is buffer[i : i + W].
+
+Which reference frame: the generator is trained to pair the start state with the reference at the END of
+its segment (>= H frames later), so by default the target is the library frame at t + `lookahead` with
+lookahead = H (clamped at the clip end); `lookahead=0` gives the literal "current reference frame".
+
+Padding: the buffer holds max(H + 1, N_exec − 1 + W) frames. With the paper's W = 10, H = 10, N_exec = 2
+the window never reads past the plan (frames t .. t+10 = plan frames 0 .. 10). When it would (a longer
+window or a slower replanning rate), frames past the horizon continue with the library reference at the
+same times (t + H + 1, ...), clamped at the clip end; the plan ends at (approximately) the reference, so
+the junction is continuous.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from eval.observe import WIN, Observer, win_frames, window_indices
+from heracles_jax.generator import flow
+from heracles_jax.generator.state import RobotState
+
+
+class PlannerLike(Protocol):
+    horizon_frames: int
+
+    def __call__(self, sim_row: np.ndarray, clip_win: np.ndarray, t: int, seed: int) -> np.ndarray:
+        """Dense WIN rows (H + 1, 71) for times t .. t + H."""
+
+
+def buffer_length(horizon_frames: int, window: int, replan_every: int) -> int:
+    """Frames the reference buffer must hold between two replans."""
+    return max(horizon_frames + 1, replan_every - 1 + window)
+
+
+def fill_buffer(plan_rows: np.ndarray, clip_win: np.ndarray, t0: int, length: int) -> np.ndarray:
+    """The buffer after a replan at step t0: the plan, then library frames t0 + H + 1, ... (clamped)."""
+    n = plan_rows.shape[0]
+    if length <= n:
+        return plan_rows[:length]
+    extra = clip_win[np.minimum(t0 + n + np.arange(length - n), clip_win.shape[0] - 1)]
+    return np.concatenate([plan_rows, extra], axis=0)
+
+
+def buffer_window(buf: np.ndarray, t0: int, t: int, window: int) -> np.ndarray:
+    """The tracker's window at step t from the buffer written at step t0."""
+    i = t - t0
+    if not 0 <= i <= buf.shape[0] - window:
+        raise ValueError(f"buffer written at step {t0} cannot serve step {t} (length {buf.shape[0]})")
+    return buf[i: i + window]
+
+
+class Planner:
+    """The trained generator as a planner over packed arrays (one jitted call per replan)."""
+
+    def __init__(self, gen: Any, observer: Observer, lookahead: int | None = None):
+        self.gen = gen
+        self.cfg = gen.cfg
+        self.horizon_frames = int(gen.cfg.horizon_frames)
+        self.lookahead = self.horizon_frames if lookahead is None else int(lookahead)
+        self.observer = observer
+        qadr = np.asarray(observer.spec.qpos_adr)
+        layout = observer.sim_layout
+        cfg = gen.cfg
+
+        def plan(params, stats, sim, target_row, seed, t):
+            qpos = layout.unpack(sim)["qpos"]
+            rs = RobotState(root_pos=qpos[:3], root_quat=qpos[3:7], joint_pos=qpos[qadr])
+            key = jax.random.fold_in(jax.random.PRNGKey(seed), t)
+            out = flow.plan_one(params, stats, rs, win_frames(target_row), key, cfg)
+            return WIN.pack_jnp(out.frames, (cfg.horizon_frames + 1,))
+
+        self._plan = jax.jit(plan)
+
+    def target_index(self, t: int, length: int) -> int:
+        return min(t + self.lookahead, length - 1)
+
+    def __call__(self, sim_row: np.ndarray, clip_win: np.ndarray, t: int, seed: int) -> np.ndarray:
+        tgt = clip_win[self.target_index(t, clip_win.shape[0])]
+        return np.asarray(self._plan(self.gen.params, self.gen.stats, sim_row, tgt, jnp.int32(seed),
+                                     jnp.int32(t)))
+
+
+class LibraryPlanner:
+    """Oracle planner returning the library frames t .. t + H (tests: the loop must then be identical to
+    tracking the library directly)."""
+
+    def __init__(self, horizon_frames: int = 10):
+        self.horizon_frames = horizon_frames
+
+    def __call__(self, sim_row: np.ndarray, clip_win: np.ndarray, t: int, seed: int) -> np.ndarray:
+        return clip_win[window_indices(t, clip_win.shape[0], self.horizon_frames + 1)]

@@ -1,0 +1,214 @@
+"""Loading what the evaluator runs: tracker artifacts (`policy.msgpack`), generator artifacts
+(`generator.msgpack`), and method specs naming them.
+
+A method is a tracker, optionally driven by a generator (Heracles mode). On the command line:
+
+    NAME=TRACKER[+GENERATOR][@key=value,...]
+
+e.g. `iFSQ=checkpoints/tracker/policy.msgpack`, `Heracles=ckpt/tracker/policy.msgpack+ckpt/generator`,
+`w/o warm start=ckpt/tracker/policy.msgpack+ckpt/generator@warm_start=0`. Options override the generator's
+sampler (warm_start, inpaint, noise_scale, steps, t_start) or the closed loop (replan_every, lookahead).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from heracles_jax import checkpoint
+
+SAMPLER_KEYS = ("warm_start", "inpaint", "noise_scale", "steps", "t_start")
+LOOP_KEYS = ("replan_every", "lookahead")
+
+
+@dataclasses.dataclass(frozen=True)
+class MethodSpec:
+    """A named tracker (+ generator) with overrides; picklable (paths only)."""
+
+    name: str
+    tracker: str
+    generator: str | None = None
+    options: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def heracles(self) -> bool:
+        return self.generator is not None
+
+    def option(self, key: str, default: Any = None) -> Any:
+        return dict(self.options).get(key, default)
+
+    def sampler_overrides(self) -> dict[str, Any]:
+        return {k: v for k, v in self.options if k in SAMPLER_KEYS}
+
+
+def _value(text: str) -> Any:
+    low = text.strip().lower()
+    if low in ("true", "yes", "on"):
+        return True
+    if low in ("false", "no", "off"):
+        return False
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def parse_method(spec: str) -> MethodSpec:
+    """`NAME=TRACKER[+GENERATOR][@k=v,...]` -> MethodSpec (see the module docstring)."""
+    if "=" not in spec:
+        raise ValueError(f"method {spec!r}: expected NAME=TRACKER[+GENERATOR][@key=value,...]")
+    name, rest = spec.split("=", 1)
+    name = name.strip()
+    opts: list[tuple[str, Any]] = []
+    if "@" in rest:
+        rest, o = rest.rsplit("@", 1)
+        for kv in filter(None, o.split(",")):
+            if "=" not in kv:
+                raise ValueError(f"method {name!r}: option {kv!r} is not key=value")
+            k, v = kv.split("=", 1)
+            k = k.strip()
+            if k not in SAMPLER_KEYS + LOOP_KEYS:
+                raise ValueError(f"method {name!r}: unknown option {k!r} (known: {SAMPLER_KEYS + LOOP_KEYS})")
+            val = _value(v)
+            if k in ("warm_start", "inpaint"):
+                val = bool(val)
+            opts.append((k, val))
+    tracker, _, gen = rest.partition("+")
+    if not name or not tracker:
+        raise ValueError(f"method {spec!r}: empty name or tracker path")
+    if opts and not gen:
+        raise ValueError(f"method {name!r}: generator options given without a generator")
+    return MethodSpec(name=name, tracker=tracker.strip(), generator=gen.strip() or None, options=tuple(opts))
+
+
+def tracker_file(path: str | pathlib.Path) -> pathlib.Path:
+    """A policy.msgpack path from a file or a run folder."""
+    p = pathlib.Path(path)
+    return p / "policy.msgpack" if p.is_dir() else p
+
+
+@dataclasses.dataclass(frozen=True)
+class Tracker:
+    """A loaded tracker: config (train.tracker.TrackerConfig), params, normalizer, policy function."""
+
+    path: str
+    cfg: Any
+    params: Any
+    normalizer: Any
+    policy_fn: Callable[..., jax.Array]  # (params, normalizer, obs) -> action mean
+
+    @property
+    def env_cfg(self) -> Any:
+        return self.cfg.env
+
+
+def load_tracker(path: str | pathlib.Path) -> Tracker:
+    """Load a tracker artifact written by train.tracker (`<run>/policy.msgpack`) and rebuild its actor."""
+    from heracles_jax import networks
+    from train import ppo
+    from train import tracker as tt
+
+    p = tracker_file(path)
+    params, normalizer, conf = checkpoint.load_policy(p)
+    try:
+        cfg = tt.config_from_dict({k: v for k, v in conf.items() if k != "motion_clips"})
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{p}: config is not a tracker config ({e})") from e
+    actor, _ = networks.make_tracker_networks(cfg.net)
+    use_norm = normalizer is not None and cfg.ppo.normalize_obs
+    policy = ppo.make_policy_fn(actor, cfg.ppo.normalizer_config if use_norm else None)
+    to_j = lambda t: jax.tree.map(jnp.asarray, t)  # noqa: E731
+    return Tracker(path=str(p), cfg=cfg, params=to_j(params),
+                   normalizer=to_j(normalizer) if use_norm else None, policy_fn=policy)
+
+
+def check_normalizer(tracker: Tracker, obs: dict[str, Any]) -> None:
+    """Raise a clear error when the tracker's normalizer does not cover the obs the evaluator builds."""
+    if tracker.normalizer is None:
+        return
+    mean = tracker.normalizer.mean
+    missing = [k for k in obs if k not in mean and k not in tracker.cfg.ppo.normalizer_skip_keys]
+    bad = [f"{k}: obs {tuple(np.shape(obs[k]))} vs normalizer {tuple(np.shape(mean[k]))}"
+           for k in obs if k in mean and tuple(np.shape(obs[k])) != tuple(np.shape(mean[k]))]
+    if missing or bad:
+        raise ValueError(f"{tracker.path}: normalizer does not match the evaluator's observation "
+                         f"(missing keys {missing}; shape mismatches {bad}) - trained with another env "
+                         "config?")
+
+
+@dataclasses.dataclass(frozen=True)
+class Generator:
+    """A loaded generator: params, normalization stats, config (sampler overrides applied)."""
+
+    path: str
+    params: Any
+    stats: Any
+    cfg: Any  # heracles_jax.generator.config.GeneratorConfig
+
+
+def load_generator(path: str | pathlib.Path, sampler_overrides: dict[str, Any] | None = None) -> Generator:
+    """Load `generator.msgpack` (file or run folder) and apply sampler overrides (ablations)."""
+    from heracles_jax.generator import io
+
+    params, stats, cfg = io.load_generator(path)
+    if sampler_overrides:
+        cfg = cfg.replace(sampler=dataclasses.replace(cfg.sampler, **sampler_overrides))
+    return Generator(path=str(path), params=params, stats=stats, cfg=cfg)
+
+
+def export_untrained_tracker(path: str | pathlib.Path, policy: str = "ifsq", seed: int = 0,
+                             clip_names: tuple[str, ...] = (), preset: str = "smoke") -> pathlib.Path:
+    """A tracker of a train.tracker preset with freshly initialized parameters and an empty normalizer,
+    written by the same export as train.tracker (tests and speed measurements: no training)."""
+    from eval.observe import Observer, frames_to_rows, window_indices
+    from heracles_jax import networks
+    from heracles_jax.motion import process
+    from train import normalizer as norm_lib
+    from train import tracker as tt
+
+    cfg = tt.TrackerConfig.preset_config(preset, policy)
+    obsr = Observer(cfg.env)
+    nf = {k: np.zeros((1,) + s, np.float32) for k, s in _frame_shapes().items()}
+    frames, win = frames_to_rows({k: nf[k] for k in process.FRAME_FIELDS})
+    shapes, _ = jax.eval_shape(lambda *a: obsr.observe(*a, reset=True), jnp.zeros(obsr.sim_layout.size),
+                               frames[0], win[window_indices(0, 1, cfg.env.window)], jnp.zeros(29),
+                               jnp.zeros((cfg.env.history, 93)))
+    obs = {k: jnp.zeros(v.shape, v.dtype) for k, v in shapes.items()}
+    actor, _ = networks.make_tracker_networks(cfg.net)
+    normalizer = norm_lib.init(obs, cfg.ppo.normalizer_config)
+    nobs = norm_lib.normalize(normalizer, obs, cfg.ppo.normalizer_config)
+    params = actor.init(jax.random.PRNGKey(seed), nobs)
+    conf = checkpoint.config_to_dict(cfg)
+    conf["motion_clips"] = list(clip_names)
+    return checkpoint.export_policy(tracker_file(path) if str(path).endswith(".msgpack") else
+                                    pathlib.Path(path) / "policy.msgpack", params, normalizer, conf)
+
+
+def _frame_shapes() -> dict[str, tuple[int, ...]]:
+    from eval.observe import FRAME
+
+    return dict(FRAME.fields)
+
+
+def export_untrained_generator(path: str | pathlib.Path, preset: str = "smoke", state_dim: int = 38,
+                               seed: int = 0) -> pathlib.Path:
+    """A generator with freshly initialized parameters (adaLN-Zero: the velocity field is exactly 0) and
+    identity normalization, written by the generator's own `save_generator`."""
+    from heracles_jax.generator import flow, io
+    from heracles_jax.generator.config import GeneratorConfig
+    from heracles_jax.generator.dataset import NormStats
+
+    cfg = GeneratorConfig.preset(preset, state_dim)
+    opt = flow.make_optimizer(cfg.train, 1)
+    state = flow.init_train_state(cfg, opt, seed)
+    return io.save_generator(path, state.params, NormStats.identity(cfg), cfg)

@@ -1,0 +1,117 @@
+"""Evaluation sets built from any motion library, and the push protocol.
+
+Sets (spec §9), each a list of `ClipRef` (host arrays of one clip, ready for a rollout):
+  full           every clip cut into windows of at most `max_seconds` (20 s) (`views.eval_windows`)
+  discretized    the full set with the reference held for `hold_seconds` and then jumping
+                 (`views.discretize`: piecewise-constant poses, zero velocities)
+  fall_recovery  ground-to-standing transitions (`views.fall_recovery_view`; empty when there are none)
+
+Push protocol: a horizontal root-velocity kick of `magnitude` m/s (plus an optional vertical part) every
+`interval_s` seconds, first at `interval_s`, applied right after a control step (as the MJX env's training
+pushes). Its direction is uniform on the circle, drawn from a generator seeded by (seed, set, clip, push
+size) through CRC32, so every run and every worker sees the same pushes. A sweep evaluates one set at
+several magnitudes and gives the robustness curve CR(push size).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import zlib
+from collections.abc import Sequence
+
+import numpy as np
+
+from eval.observe import frames_to_rows
+from heracles_jax.motion import process, views
+from heracles_jax.motion.library import LibraryMeta, MotionLibrary
+
+SET_NAMES = ("full", "discretized", "fall_recovery")
+
+
+@dataclasses.dataclass(frozen=True)
+class ClipRef:
+    """One clip to roll out: FRAME rows (T, F) and WIN rows (T, 71) (see eval.observe)."""
+
+    name: str
+    category: str
+    frames: np.ndarray
+    win: np.ndarray
+    fps: float = 50.0
+
+    @property
+    def length(self) -> int:
+        return int(self.frames.shape[0])
+
+    @property
+    def seconds(self) -> float:
+        return self.length / self.fps
+
+
+@dataclasses.dataclass(frozen=True)
+class PushConfig:
+    """Velocity kicks: `magnitude` m/s horizontal (random direction), `vertical` m/s up, every
+    `interval_s` s (first at `interval_s`). magnitude = vertical = 0 disables."""
+
+    magnitude: float = 0.0
+    interval_s: float = 2.0
+    vertical: float = 0.0
+
+    @property
+    def enabled(self) -> bool:
+        return self.magnitude > 0 or self.vertical != 0
+
+    def interval_steps(self, control_dt: float) -> int:
+        return max(1, int(round(self.interval_s / control_dt)))
+
+    def kicks(self, num_steps: int, control_dt: float, seed: int) -> dict[int, np.ndarray]:
+        """{step: (3,) world linear-velocity kick} for steps 1 .. num_steps−1."""
+        if not self.enabled:
+            return {}
+        every = self.interval_steps(control_dt)
+        steps = list(range(every, num_steps, every))
+        rng = np.random.default_rng(seed)
+        ang = rng.uniform(0.0, 2 * np.pi, len(steps))
+        return {s: np.array([self.magnitude * np.cos(a), self.magnitude * np.sin(a), self.vertical])
+                for s, a in zip(steps, ang)}
+
+
+def stable_seed(*parts: object) -> int:
+    """A process-independent 31-bit seed from any printable parts (CRC32 of their repr)."""
+    return zlib.crc32(repr(parts).encode()) & 0x7FFFFFFF
+
+
+def clip_refs(lib: MotionLibrary, meta: LibraryMeta, max_clips: int | None = None) -> list[ClipRef]:
+    """Every clip of a library as a ClipRef (host copies)."""
+    fields = {k: np.asarray(getattr(lib, k)) for k in process.FRAME_FIELDS}
+    starts, lengths = np.asarray(lib.clip_start), np.asarray(lib.clip_length)
+    frames, win = frames_to_rows(fields)
+    out = []
+    for c, (s, n) in enumerate(zip(starts, lengths)):
+        out.append(ClipRef(meta.clip_names[c], meta.clip_categories[c], frames[s: s + n].copy(),
+                           win[s: s + n].copy(), float(meta.fps)))
+    return out[:max_clips] if max_clips else out
+
+
+def build_sets(lib: MotionLibrary, meta: LibraryMeta, names: Sequence[str] = SET_NAMES,
+               max_seconds: float = 20.0, hold_seconds: float = 0.5,
+               max_clips: int | None = None) -> dict[str, list[ClipRef]]:
+    """The requested evaluation sets (see the module docstring); a set with no clips maps to []."""
+    unknown = [n for n in names if n not in SET_NAMES]
+    if unknown:
+        raise ValueError(f"unknown evaluation set(s) {unknown}; choose from {SET_NAMES}")
+    out: dict[str, list[ClipRef]] = {}
+    full = None
+    if "full" in names or "discretized" in names:
+        full = views.eval_windows(lib, meta, max_seconds)
+    if "full" in names:
+        out["full"] = clip_refs(*full, max_clips=max_clips)
+    if "discretized" in names:
+        disc = views.discretize(*full, hold_seconds=hold_seconds)
+        out["discretized"] = clip_refs(*disc, max_clips=max_clips)
+    if "fall_recovery" in names:
+        try:
+            out["fall_recovery"] = clip_refs(*views.fall_recovery_view(lib, meta, max_seconds=max_seconds),
+                                             max_clips=max_clips)
+        except ValueError:  # no ground-to-standing transition in this library
+            out["fall_recovery"] = []
+    return {n: out[n] for n in names}

@@ -1,0 +1,295 @@
+"""Sim-to-sim evaluation in CPU MuJoCo: `python -m eval.sim2sim` (`make eval`).
+
+    python -m eval.sim2sim              # checkpoints/ (or smoke checkpoints) on the synthetic corpus
+    python -m eval.sim2sim --motions data_cache/test_real.npz --out runs/eval_real
+    python -m eval.sim2sim --method MLP=runs/mlp --method iFSQ=runs/ifsq \\
+        --method Heracles=runs/ifsq+runs/gen --method "w/o warm start=runs/ifsq+runs/gen@warm_start=0" \\
+        --baseline MLP --push-sweep 0.5 1 1.5 2 --video 2
+    python -m eval.sim2sim --speed                  # wall time per second of motion, per method
+
+Methods (see eval.policy): NAME=TRACKER[+GENERATOR][@key=value,...]. Without --method the checkpoints in
+--checkpoints are used: tracker/policy.msgpack ("iFSQ", or "MLP" for an MLP tracker), tracker_mlp/
+policy.msgpack ("MLP"), generator/generator.msgpack ("Heracles" = tracker + generator) and every
+generator_<tag>/generator.msgpack ("Heracles <tag>", e.g. ablations). Without any, smoke checkpoints are
+trained first into runs/smoke_tracker and runs/smoke_generator (reused when present) and the run says so.
+
+Writes into --out: results.md (tables shaped like the paper's Tab. 4/5/6, robustness and speed tables),
+results.json, results.csv, robustness.png (with --push-sweep), videos/*.mp4 (with --video).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported anywhere (headless rendering)
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import json  # noqa: E402
+import pathlib  # noqa: E402
+import re  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+
+from eval import parallel  # noqa: E402
+from eval.policy import MethodSpec, parse_method, tracker_file  # noqa: E402
+from eval.rollout import RolloutConfig  # noqa: E402
+from eval.sets import SET_NAMES, PushConfig, build_sets, stable_seed  # noqa: E402
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
+SMOKE_TRACKER_ITERATIONS = 10
+SMOKE_GENERATOR_STEPS = 400
+
+
+# ---------------------------------------------------------------------------------------------------------
+# methods
+
+
+def _policy_kind(path: pathlib.Path) -> str:
+    side = path.with_name(path.name + ".json")
+    try:
+        return json.loads(side.read_text())["policy"]
+    except (OSError, KeyError, ValueError):
+        return "ifsq"
+
+
+def default_methods(ckpt_dir: str | pathlib.Path) -> list[MethodSpec]:
+    """Methods from a checkpoints folder (see the module docstring); [] when it has no tracker."""
+    d = pathlib.Path(ckpt_dir)
+    trk = d / "tracker" / "policy.msgpack"
+    out: list[MethodSpec] = []
+    mlp = d / "tracker_mlp" / "policy.msgpack"
+    if mlp.is_file():
+        out.append(MethodSpec("MLP", str(mlp)))
+    if not trk.is_file():
+        return out
+    out.append(MethodSpec("MLP" if _policy_kind(trk) == "mlp" else "iFSQ", str(trk)))
+    gen = d / "generator" / "generator.msgpack"
+    if gen.is_file():
+        out.append(MethodSpec("Heracles", str(trk), str(gen)))
+    for g in sorted(d.glob("generator_*/generator.msgpack")):
+        out.append(MethodSpec(f"Heracles {g.parent.name.removeprefix('generator_')}", str(trk), str(g)))
+    return out
+
+
+def train_smoke(runs_dir: str | pathlib.Path, tracker_iterations: int = SMOKE_TRACKER_ITERATIONS,
+                generator_steps: int = SMOKE_GENERATOR_STEPS, log=print) -> list[MethodSpec]:
+    """Smoke checkpoints (train.tracker / train.generator smoke presets on the synthetic corpus), reused
+    when already present: [iFSQ, Heracles]."""
+    runs = pathlib.Path(runs_dir)
+    trk_dir, gen_dir = runs / "smoke_tracker", runs / "smoke_generator"
+    trk, gen = trk_dir / "policy.msgpack", gen_dir / "generator.msgpack"
+    if trk.is_file():
+        log(f"using the smoke tracker in {trk_dir} (delete it to retrain)")
+    else:
+        from train import tracker as tt
+
+        log(f"training a smoke tracker ({tracker_iterations} PPO iterations) into {trk_dir} ...")
+        t0 = time.perf_counter()
+        cfg = dataclasses.replace(tt.TrackerConfig.preset_config("smoke"), iterations=tracker_iterations)
+        tt.train(cfg, trk_dir, quiet=True)
+        log(f"  done in {time.perf_counter() - t0:.0f} s")
+    if gen.is_file():
+        log(f"using the smoke generator in {gen_dir} (delete it to retrain)")
+    else:
+        from heracles_jax.generator.config import GeneratorConfig
+        from train import generator as tg
+
+        log(f"training a smoke generator ({generator_steps} steps) into {gen_dir} ...")
+        t0 = time.perf_counter()
+        cfg = GeneratorConfig.smoke()
+        cfg = cfg.replace(train=dataclasses.replace(cfg.train, steps=generator_steps))
+        tg.run(cfg, tg.load_motions(None, cfg.fps), gen_dir, progress=False)
+        log(f"  done in {time.perf_counter() - t0:.0f} s")
+    return [MethodSpec("iFSQ", str(trk)), MethodSpec("Heracles", str(trk), str(gen))]
+
+
+def check_methods(methods: Sequence[MethodSpec]) -> None:
+    names = [m.name for m in methods]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise SystemExit(f"error: duplicate method names {dup}")
+    for m in methods:
+        if not tracker_file(m.tracker).is_file():
+            raise SystemExit(f"error: method {m.name!r}: tracker {tracker_file(m.tracker)} not found")
+        if m.generator:
+            g = pathlib.Path(m.generator)
+            g = g / "generator.msgpack" if g.is_dir() else g
+            if not g.is_file():
+                raise SystemExit(f"error: method {m.name!r}: generator {g} not found")
+
+
+# ---------------------------------------------------------------------------------------------------------
+# jobs
+
+
+def _slug(s: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", s).strip("_")
+
+
+def make_jobs(methods: Sequence[MethodSpec], sets: dict, rollout: RolloutConfig, push_sweep: Sequence[float],
+              push_set: str, push_interval: float, seed: int, video: int = 0,
+              video_dir: pathlib.Path | None = None) -> list[parallel.Job]:
+    """Every (set, clip, method) at push 0, then the sweep over push sizes on `push_set`. Seeds depend on
+    (seed, set, clip, push) only, so every method meets the same pushes."""
+    jobs: list[parallel.Job] = []
+
+    def add(set_name, clip, k, mag):
+        push = PushConfig(magnitude=float(mag), interval_s=push_interval)
+        s = stable_seed(seed, set_name, clip.name, float(mag))
+        for m in methods:
+            path = None
+            if video and mag == 0 and k < video and video_dir is not None:
+                path = str(video_dir / f"{_slug(m.name)}__{set_name}__{_slug(clip.name)}.mp4")
+            jobs.append(parallel.Job(len(jobs), m, set_name, clip, dataclasses.replace(rollout, push=push), s,
+                                     video=path))
+
+    for set_name, clips in sets.items():
+        for k, clip in enumerate(clips):
+            add(set_name, clip, k, 0.0)
+    for mag in push_sweep:
+        if mag > 0:
+            for k, clip in enumerate(sets.get(push_set, [])):
+                add(push_set, clip, k, mag)
+    return jobs
+
+
+# ---------------------------------------------------------------------------------------------------------
+# main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m eval.sim2sim", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    p.add_argument("--method", action="append", default=[], metavar="NAME=TRACKER[+GEN][@k=v]",
+                   help="a method to evaluate (repeatable); default: the checkpoints in --checkpoints")
+    p.add_argument("--checkpoints", default=str(REPO_ROOT / "checkpoints"), help="shipped checkpoints folder")
+    p.add_argument("--runs", default=str(REPO_ROOT / "runs"), help="where smoke checkpoints are trained")
+    p.add_argument("--no-train", action="store_true", help="fail instead of training smoke checkpoints")
+    p.add_argument("--smoke-iterations", type=int, default=SMOKE_TRACKER_ITERATIONS)
+    p.add_argument("--smoke-generator-steps", type=int, default=SMOKE_GENERATOR_STEPS)
+    p.add_argument("--motions", nargs="*", default=None, help="motion files/folders or a library cache "
+                   "(default: the synthetic corpus)")
+    p.add_argument("--sets", nargs="+", default=list(SET_NAMES), choices=SET_NAMES)
+    p.add_argument("--max-seconds", type=float, default=20.0, help="rollout windows of at most this long")
+    p.add_argument("--hold-seconds", type=float, default=0.5, help="hold time of the discretized variant")
+    p.add_argument("--max-clips", type=int, default=None, help="at most this many clips per set")
+    p.add_argument("--push-sweep", nargs="*", type=float, default=[0.5, 1.0, 1.5],
+                   help="push sizes (m/s) for the robustness curve (0 = the unpushed set; none: no sweep)")
+    p.add_argument("--push-interval", type=float, default=2.0, help="seconds between pushes")
+    p.add_argument("--push-set", default="full", choices=SET_NAMES, help="set the push sweep runs on")
+    p.add_argument("--fall-seconds", type=float, default=2.0,
+                   help="stop an episode after this long continuously not completed (inf: never)")
+    p.add_argument("--baseline", default=None, help="method the relative changes refer to (default: first)")
+    p.add_argument("--workers", type=int, default=max(1, min(os.cpu_count() or 1, 8)),
+                   help="parallel worker processes (spawn); 1 runs in this process")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--video", type=int, default=0, metavar="N", help="mp4 of the first N clips of each set")
+    p.add_argument("--speed", action="store_true", help="only measure evaluation speed (s of motion per s)")
+    p.add_argument("--speed-seconds", type=float, default=10.0)
+    p.add_argument("--out", default=str(REPO_ROOT / "runs" / "eval"))
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def resolve_methods(args: argparse.Namespace, log=print) -> tuple[list[MethodSpec], str]:
+    if args.method:
+        return [parse_method(m) for m in args.method], "command line"
+    methods = default_methods(args.checkpoints)
+    if methods:
+        return methods, f"checkpoints in {args.checkpoints}"
+    if args.no_train:
+        raise SystemExit(f"error: no tracker in {args.checkpoints}/tracker/policy.msgpack (--no-train)")
+    log(f"no shipped checkpoints in {args.checkpoints}: training SMOKE checkpoints (tiny, barely trained; "
+        f"the numbers below only exercise the pipeline)")
+    return train_smoke(args.runs, args.smoke_iterations, args.smoke_generator_steps, log), \
+        f"smoke checkpoints trained into {args.runs}"
+
+
+def speed(methods: Sequence[MethodSpec], sets: dict, seconds: float, seed: int, log=print) -> list[dict]:
+    """Rollout wall time per second of motion, per method, in one single-threaded worker process
+    (the longest clip of the first set, cut to `seconds`; no early stop, so every frame is simulated)."""
+    clips = max((c for cl in sets.values() for c in cl), key=lambda c: c.length)
+    n = min(clips.length, int(round(seconds * clips.fps)))
+    clip = dataclasses.replace(clips, frames=clips.frames[:n], win=clips.win[:n])
+    cfg = RolloutConfig(fall_seconds=float("inf"))
+    jobs = [parallel.Job(i, m, "speed", clip, cfg, seed) for i, m in enumerate(methods)]
+    res = parallel.run_jobs(jobs, workers=1, cache_dir=parallel.default_cache_dir(), spawn=True)
+    rows = []
+    for r in res:
+        rt = r["sim_s"] / r["wall_s"]
+        rows.append(dict(method=r["method"], sim_s=r["sim_s"], wall_s=r["wall_s"], realtime=rt,
+                         wall_per_motion_s=r["wall_s"] / r["sim_s"], setup_s=r["setup_s"],
+                         replans=r["replans"]))
+        log(f"{r['method']:<20} {r['sim_s']:.1f} s of motion in {r['wall_s']:.2f} s: {rt:.1f}x real time "
+            f"({1e3 * r['wall_s'] / r['sim_s']:.0f} ms per motion second; setup+compile "
+            f"{r['setup_s']:.1f} s)")
+    return rows
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    log = (lambda *a, **k: None) if args.quiet else (lambda *a, **k: print(*a, **k, flush=True))
+    t_start = time.perf_counter()
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", parallel.default_cache_dir())
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    from heracles_jax.motion import load_motions
+
+    methods, source = resolve_methods(args, log)
+    check_methods(methods)
+    baseline = args.baseline or methods[0].name
+    if baseline not in [m.name for m in methods]:
+        raise SystemExit(f"error: --baseline {baseline!r} is not one of {[m.name for m in methods]}")
+    lib, meta = load_motions(list(args.motions) if args.motions else None)
+    sweep = any(p > 0 for p in args.push_sweep)
+    names = list(dict.fromkeys(list(args.sets) + ([args.push_set] if sweep else [])))
+    sets = build_sets(lib, meta, names, args.max_seconds, args.hold_seconds, args.max_clips)
+    corpus = ", ".join(args.motions) if args.motions else "synthetic default corpus"
+    log(f"methods ({source}): " + "; ".join(
+        f"{m.name} = {m.tracker}" + (f" + {m.generator}" if m.generator else "") for m in methods))
+    log(f"motions: {corpus}; sets: " + ", ".join(f"{k} ({len(v)} clips, {sum(c.seconds for c in v):.0f} s)"
+                                                 for k, v in sets.items()))
+    out = pathlib.Path(args.out)
+    if args.speed:
+        rows = speed(methods, sets, args.speed_seconds, args.seed, log)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "speed.json").write_text(json.dumps(rows, indent=2))
+        return 0
+    rollout = RolloutConfig(fall_seconds=args.fall_seconds, seed=args.seed)
+    jobs = make_jobs(methods, sets, rollout, args.push_sweep, args.push_set, args.push_interval, args.seed,
+                     args.video, out / "videos")
+    motion_s = sum(j.clip.seconds for j in jobs)
+    log(f"{len(jobs)} rollouts ({motion_s:.0f} s of motion) on {args.workers} worker(s) ...")
+    t0 = time.perf_counter()
+    results = parallel.run_jobs(jobs, workers=args.workers, cache_dir=parallel.default_cache_dir(),
+                                progress=None if args.quiet else parallel.print_progress)
+    wall = time.perf_counter() - t0
+    from eval import report
+
+    meta_info = dict(corpus=corpus, methods_source=source, seed=args.seed, workers=args.workers,
+                     sets={k: [c.name for c in v] for k, v in sets.items()}, push_sweep=list(args.push_sweep),
+                     push_interval_s=args.push_interval, push_set=args.push_set,
+                     fall_seconds=args.fall_seconds,
+                     max_seconds=args.max_seconds, hold_seconds=args.hold_seconds, eval_wall_s=wall,
+                     total_wall_s=time.perf_counter() - t_start,
+                     method_specs=[dataclasses.asdict(m) for m in methods])
+    header = (f"# Sim-to-sim evaluation (CPU MuJoCo)\n\nMethods from {source}; motions: {corpus}; seed "
+              f"{args.seed}; {len(jobs)} rollouts, {motion_s:.0f} s of motion, {wall:.0f} s wall on "
+              f"{args.workers} worker(s). Early stop after {args.fall_seconds:g} s continuously not "
+              "completed.\n")
+    paths = report.write_all(out, results, [m.name for m in methods], baseline, meta_info, args.push_set,
+                             header)
+    if not args.quiet:
+        print(paths["md"].read_text())
+    log("wrote " + ", ".join(str(p) for p in paths.values()) +
+        (f", {sum(1 for r in results if r.get('video'))} videos in {out / 'videos'}" if args.video else ""))
+    log(f"total {time.perf_counter() - t_start:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
