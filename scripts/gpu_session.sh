@@ -14,6 +14,7 @@ bench() {  # impl envs...
 [ -n "${JAX_ENVS:-4096 16384}" ] && bench jax ${JAX_ENVS:-4096 16384}
 cat "$OUT/bench.jsonl"
 timeout ${TRAIN_S:-230} python3 -m train.tracker --preset gpu --motions data_cache/train_real.npz \
-  --iterations ${ITERS:-400} --checkpoint-every ${CKPT:-50} --out "$OUT/tracker" > "$OUT/train.log" 2>&1
+  --iterations ${ITERS:-400} --checkpoint-every ${CKPT:-50} --impl ${IMPL:-warp} --out "$OUT/tracker" \
+  > "$OUT/train.log" 2>&1
 grep -v "iterations limit\|warn_overflow" "$OUT/train.log" | tail -6
 ls "$OUT/tracker"
