@@ -2,9 +2,37 @@
 
 import os as _os
 
-# XLA's CPU backend can wedge its Eigen thread pool on the large vmapped MJX programs of the training loop
-# (seen here: an idle hang in block_until_ready after compilation). Single-threaded Eigen avoids it; the
-# flag only affects the CPU backend, so GPU runs are unchanged. Must be set before JAX starts a backend.
-_FLAG = "--xla_cpu_multi_thread_eigen=false"
-if _FLAG.split("=")[0] not in _os.environ.get("XLA_FLAGS", ""):
-    _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
+
+def _limit_xla_cpu_pool() -> None:
+    """Start XLA's CPU client with a one-thread intra-op pool.
+
+    On CPU, the batched LAPACK kernels that MJX's solver calls (Cholesky through jax's FFI) split their batch
+    over XLA's intra-op pool and wait for the pieces; when every pool thread is itself inside such a kernel,
+    nothing runs the pieces and the program hangs idle (seen on this 2-core machine with the PPO iteration:
+    both pool threads parked in ParallelBatchMap). A pool of one runs the pieces inline and cannot deadlock.
+    The pool is sized from the CPU affinity when the client is created, so we narrow the affinity to one
+    core for that moment and restore it. Skipped on GPU machines and when HERACLES_XLA_CPU_POOL=0.
+    """
+    if _os.environ.get("HERACLES_XLA_CPU_POOL", "1") == "0" or _os.path.exists("/dev/nvidiactl"):
+        return
+    if not hasattr(_os, "sched_getaffinity"):
+        return
+    import sys
+
+    if "jax" in sys.modules:
+        from jax._src import xla_bridge
+
+        if xla_bridge.backends_are_initialized():
+            return
+    mask = _os.sched_getaffinity(0)
+    core = sorted(mask)[_os.getpid() % len(mask)]
+    _os.sched_setaffinity(0, {core})
+    try:
+        import jax
+
+        jax.devices()
+    finally:
+        _os.sched_setaffinity(0, mask)
+
+
+_limit_xla_cpu_pool()

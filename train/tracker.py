@@ -29,7 +29,8 @@ from heracles_jax import sampler as sampler_lib
 from heracles_jax.motion import load_motions
 from train import ppo
 
-CURVES = ("episode/return", "episode/length", "episode/score", "reward/mean_step", "env/track/joint_err", "env/terminated", "loss/aux",
+CURVES = ("episode/return", "episode/length", "episode/score", "reward/mean_step", "env/track/joint_err",
+          "env/terminated", "loss/aux",
           "lr/factor", "sampler/entropy", "env/nonfinite")
 
 

@@ -1,0 +1,43 @@
+"""train.tracker: presets, the config round trip that --resume relies on, and argument handling."""
+
+import dataclasses
+import json
+
+import pytest
+
+from heracles_jax import checkpoint
+from train import tracker
+
+
+@pytest.mark.parametrize("preset", ["smoke", "gpu", "paper"])
+@pytest.mark.parametrize("policy", ["ifsq", "mlp"])
+def test_config_round_trip(preset, policy):
+    cfg = tracker.TrackerConfig.preset_config(preset, policy)
+    d = json.loads(json.dumps(checkpoint.config_to_dict(cfg)))
+    assert tracker.config_from_dict(d) == cfg
+    assert cfg.env.bm_obs == (policy == "mlp")
+
+
+def test_presets_scale_up():
+    s, g, p = (tracker.TrackerConfig.preset_config(n) for n in ("smoke", "gpu", "paper"))
+    assert s.ppo.num_envs < g.ppo.num_envs <= p.ppo.num_envs == 16384
+    assert s.env.impl == "jax" and g.env.impl == "warp"
+    with pytest.raises(ValueError, match="unknown preset"):
+        tracker.TrackerConfig.preset_config("huge")
+
+
+def test_unknown_config_key_is_an_error():
+    d = checkpoint.config_to_dict(tracker.TrackerConfig.preset_config("smoke"))
+    d["env"]["not_a_field"] = 1
+    with pytest.raises(ValueError, match="not_a_field"):
+        tracker.config_from_dict(d)
+
+
+def test_parse_flags(tmp_path):
+    cfg, out, resume, overwrite = tracker.parse(
+        ["--preset", "smoke", "--envs", "32", "--steps", "1000", "--impl", "jax", "--out", str(tmp_path / "r")]
+    )
+    assert cfg.ppo.num_envs == 32 and cfg.iterations == -(-1000 // (32 * 24)) and not resume and not overwrite
+    assert dataclasses.replace(cfg, iterations=1).iterations == 1
+    with pytest.raises(SystemExit):
+        tracker.parse(["--resume", str(tmp_path / "missing")])
