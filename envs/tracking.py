@@ -81,14 +81,12 @@ class TrackingEnv:
         self.control_dt = cfg.substeps * float(self.mj_model.opt.timestep)
         s, m = self.spec, self.mj_model
         self._colliding = np.concatenate([s.foot_geom_ids, s.body_contact_geom_ids, [s.floor_geom_id]])
-        self._body_geoms = s.body_contact_geom_ids
         self._contact_geoms = np.concatenate([s.foot_geom_ids, s.body_contact_geom_ids])
         self._geom_radius = m.geom_size[self._contact_geoms, 0]
         self._geom_halflen = np.where(
             m.geom_type[self._contact_geoms] == 3, m.geom_size[self._contact_geoms, 1], 0.0
         )  # capsules
-        self._com_body = int(robot.TRACKED_BODIES.index("torso_link"))
-        self._com_body_id = int(s.tracked_body_ids[self._com_body])
+        self._com_body_id = int(self.mj_model.body(cfg.randomization.com_body).id)
         self._ee = np.array([robot.TRACKED_BODIES.index(b) for b in robot.END_EFFECTOR_BODIES])
         self.num_bins = 0  # set by make_params
         self.bin_clip = None
@@ -116,9 +114,14 @@ class TrackingEnv:
     def _ref_window(self, info: dict, lib: mlib.MotionLibrary) -> Any:
         if self.reference == "buffer":
             b: RefBuffer = info["ref_buf"]
-            idx = jnp.clip(b.ptr + jnp.arange(self.cfg.window), 0, self.buffer_len - 1)
-            return jax.tree.map(lambda x: x[idx], dataclasses.replace(b, ptr=jnp.zeros(self.cfg.window)))
+            return self._buffer_window(b, b.ptr)
         return mlib.get_frame(lib, mlib.future_window_indices(lib, info["frame"], self.cfg.window))
+
+    def _buffer_window(self, b: RefBuffer, start: jax.Array) -> RefBuffer:
+        """Frames start..start+W−1 of one env's buffer (clamped at its end)."""
+        idx = jnp.clip(start + jnp.arange(self.cfg.window), 0, self.buffer_len - 1)
+        fields = ("root_pos", "root_quat", "joint_pos", "joint_vel", "root_linvel_b", "root_angvel_b")
+        return b.replace(**{f: getattr(b, f)[idx] for f in fields})
 
     def _observe(self, key, robot_state, ref_now, info, contacts, lib) -> tuple[dict[str, jax.Array], jax.Array]:
         """Observation with proprio noise and command-level reference perturbations (training DR)."""
@@ -159,14 +162,11 @@ class TrackingEnv:
         )
         if self.reference == "buffer":
             info["ref_buf"] = self._static_buffer(frame)
-        contacts = self._contacts_from_frame(rs)
+        contacts = jnp.zeros(len(self._contact_geoms))  # no contact is known at a reference-state reset
         obs, hist = self._observe(k_obs, rs, rs, info, contacts, lib)
         info["proprio_hist"] = jnp.broadcast_to(hist[-1], hist.shape)
         obs["proprio_hist"] = info["proprio_hist"]
         return data, obs, info
-
-    def _contacts_from_frame(self, rs) -> jax.Array:
-        return jnp.zeros(len(self._contact_geoms))
 
     def _static_buffer(self, frame) -> RefBuffer:
         """A buffer holding one frame (the robot's start pose) until the generator fills it."""
@@ -302,7 +302,7 @@ class TrackingEnv:
         info = {**state.info, "ref_buf": buf}
 
         def window(d, b):
-            w = jax.tree.map(lambda x: x[: self.cfg.window], dataclasses.replace(b, ptr=jnp.zeros(self.buffer_len)))
+            w = self._buffer_window(b, jnp.zeros((), jnp.int32))
             q = self._robot(d).root_quat
             return observations.reference_window(w, q, self.cfg.height_obs, self.cfg.anchor_frame)
 

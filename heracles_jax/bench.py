@@ -51,8 +51,7 @@ def bench_raw(num_envs: int, impl: str, steps: int, dr: bool, seed: int = 0) -> 
     mx = sim.put_model(m, impl=impl)
     q0 = jnp.asarray(s.default_qpos, jnp.float32)
     key = jax.random.PRNGKey(seed)
-    qs = q0 + jnp.zeros((num_envs, 1)).at[:, 7:].set(0.0)
-    qs = qs.at[:, 7:].add(0.1 * jax.random.normal(key, (num_envs, robot.NUM_JOINTS)))
+    qs = jnp.tile(q0, (num_envs, 1)).at[:, 7:].add(0.1 * jax.random.normal(key, (num_envs, robot.NUM_JOINTS)))
     ctrl = qs[:, 7:]
     if dr:
         bm, axes = randomized_model(mx, key, num_envs)
