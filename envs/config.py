@@ -61,6 +61,8 @@ class EnvConfig:
     anchor_frame: str = "body"  # e_root frame (heracles_jax.observations)
     undesired_contact_height: float = 0.5  # body contacts count as undesired while the ref root is above this
     contact_margin: float = 0.005  # a geom whose lowest point is within this of the floor is in contact
+    warp_contacts_per_env: int = 32  # impl='warp': size of the shared contact pool per env (sim.blank_data)
+    warp_constraints_per_env: int = 128  # impl='warp': constraint rows per env
     reward: RewardConfig = RewardConfig()
     randomization: RandomizationConfig = RandomizationConfig()
     noise: ObsNoiseConfig = ObsNoiseConfig()

@@ -76,7 +76,8 @@ class TrackingEnv:
         self.mj_model = robot.load_mj_model()
         self.spec = robot.robot_spec(self.mj_model)
         self.mx = sim.put_model(self.mj_model, impl=cfg.impl)
-        self._blank = sim.blank_data(self.mj_model, cfg.impl)
+        self._blank = sim.blank_data(self.mj_model, cfg.impl, num_envs, cfg.warp_contacts_per_env,
+                                     cfg.warp_constraints_per_env)
         self.action_size = robot.NUM_JOINTS
         self.control_dt = cfg.substeps * float(self.mj_model.opt.timestep)
         s, m = self.spec, self.mj_model
@@ -260,10 +261,16 @@ class TrackingEnv:
         met = self._empty_metrics(n)
         return State(data=data, obs=obs, reward=zeros, done=zeros, truncation=zeros, metrics=met, info=info)
 
+    def shared_leaves(self, state: State) -> State:
+        """Bools like `state`: True where a leaf is shared by the whole batch instead of per env (MJX-warp's
+        pooled contact buffer; see sim.shared_leaves). The trainer shards every other leaf by env."""
+        return jax.tree.map(lambda _: False, state).replace(data=sim.shared_leaves(state.data))
+
     def _empty_metrics(self, n: int) -> dict[str, jax.Array]:
         names = [f"reward/{t}" for t in rewards.TERMS] + [
             "reward/action_rate", "reward/joint_limit", "reward/undesired_contact", "score", "terminated",
-            "truncated", "nonfinite", "pushes", "body_contacts"] + [f"track/{k}" for k in metrics.ERROR_KEYS]
+            "truncated", "nonfinite", "pushes", "body_contacts", "contact_pool_use",
+        ] + [f"track/{k}" for k in metrics.ERROR_KEYS]
         return {k: jnp.zeros(n) for k in names}
 
     def step(self, state: State, action: jax.Array, bin_probs: jax.Array, params: EnvParams) -> State:
@@ -274,6 +281,8 @@ class TrackingEnv:
         data, obs, reward, done, trunc, met, info = jax.vmap(self._step_one, in_axes=(0, 0, 0, None))(
             state.data, info, action, lib
         )
+        # warp: share of the batch's contact pool used (1: full, contacts dropped; raise warp_contacts_per_env)
+        met["contact_pool_use"] = jnp.broadcast_to(sim.contact_pool_use(data), (n,))
         # Episode summaries for the sampler, then auto-reset finished envs.
         ep_len = info["steps"]
         ep_bin = info["start_bin"]

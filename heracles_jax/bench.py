@@ -57,7 +57,7 @@ def bench_raw(num_envs: int, impl: str, steps: int, dr: bool, seed: int = 0) -> 
         bm, axes = randomized_model(mx, key, num_envs)
     else:
         bm, axes = mx, None
-    blank = sim.blank_data(m, impl)
+    blank = sim.blank_data(m, impl, num_envs)
     data = jax.jit(jax.vmap(lambda m_, q: sim.make_data(m_, q, impl=impl, blank=blank), in_axes=(axes, 0)))(bm, qs)
 
     @jax.jit

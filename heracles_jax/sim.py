@@ -27,12 +27,63 @@ def put_model(mj_model: mujoco.MjModel | None = None, impl: str = "jax") -> mjx.
             import warp  # noqa: F401
         except ImportError as e:  # pragma: no cover - depends on the optional extra
             raise ImportError("impl='warp' needs warp-lang: pip install -e '.[warp]'") from e
-    return mjx.put_model(mj_model, impl=impl)
+    mx = mjx.put_model(mj_model, impl=impl)
+    if impl == "warp":
+        # The solver runs a deliberately small, measured iteration budget (robot.py options): its
+        # "iterations limit reached" printf would fire per world per step. Keep every other overflow warning
+        # (contacts, constraints, broadphase) on.
+        from mujoco.mjx.third_party.mujoco_warp import OverflowType
+
+        quiet = mx.opt._impl.warn_overflow & ~(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
+        mx = mx.replace(opt=mx.opt.replace(_impl=mx.opt._impl.replace(warn_overflow=int(quiet))))
+    return mx
 
 
-def blank_data(mj_model: mujoco.MjModel, impl: str = "jax") -> mjx.Data:
-    """An empty Data for `impl` (call outside jit/vmap; MJX-warp builds Data from the MjModel only)."""
-    return mjx.make_data(mj_model, impl=impl)
+# MJX-warp pools the contacts of all worlds (envs) of a batch in one buffer of `naconmax` entries, sized when
+# the Data is made. Its default (about 48) is for ONE world: a vmapped batch of thousands of envs would drop
+# almost every contact and the robots would fall through the floor. Size it per env instead.
+WARP_CONTACTS_PER_ENV = 32  # a lying G1 touches the floor with ~15 of its 19 geoms (capsules: 2 points)
+WARP_CONSTRAINTS_PER_ENV = 128  # efc rows per world: 4 per pyramidal contact + active joint limits
+
+
+def blank_data(mj_model: mujoco.MjModel, impl: str = "jax", num_envs: int = 1,
+               contacts_per_env: int = WARP_CONTACTS_PER_ENV,
+               constraints_per_env: int = WARP_CONSTRAINTS_PER_ENV) -> mjx.Data:
+    """An empty Data for `impl` (call outside jit/vmap; MJX-warp builds Data from the MjModel only).
+
+    For impl='warp', `num_envs` is the batch the Data will be vmapped over: the shared contact pool gets
+    num_envs · contacts_per_env entries and each world `constraints_per_env` constraint rows. Watch
+    `contact_pool_use` (1 means the pool is full and contacts were dropped)."""
+    if impl != "warp":
+        return mjx.make_data(mj_model, impl=impl)
+    if num_envs < 1 or contacts_per_env < 1 or constraints_per_env < 1:
+        raise ValueError(f"blank_data: num_envs, contacts_per_env, constraints_per_env must be >= 1; got "
+                         f"{num_envs}, {contacts_per_env}, {constraints_per_env}")
+    return mjx.make_data(mj_model, impl="warp", naconmax=num_envs * contacts_per_env, njmax=constraints_per_env)
+
+
+def shared_leaves(data: mjx.Data) -> mjx.Data:
+    """Pytree of bools like `data`: True for leaves that MJX-warp shares across the worlds of a vmapped batch
+    (the pooled contact buffer and its counters), which have no per-env leading axis. All False for 'jax'."""
+    from mujoco.mjx._src import types as mjx_types
+
+    if data.impl != mjx_types.Impl.WARP:
+        return jax.tree.map(lambda _: False, data)
+    batched = mjx_types.mjxw_types._BATCH_DIM["Data"]  # the table mjx.Data.where uses for the same purpose
+
+    def shared(path, _):
+        return not batched.get(mjx_types.tree_path_to_attr_str(path), True)
+
+    return jax.tree_util.tree_map_with_path(shared, data)
+
+
+def contact_pool_use(data: mjx.Data) -> jax.Array:
+    """() fraction of the warp contact pool in use after the last collision pass (1: full, contacts dropped);
+    0 for impl='jax' (which has a fixed contact set per env and nothing to overflow)."""
+    if data.impl.name != "WARP":
+        return jnp.zeros(())
+    pool = data._impl.contact__dist.shape[0]
+    return jnp.sum(data._impl.nacon).astype(jnp.float32) / pool
 
 
 def make_data(mx: mjx.Model, qpos: jax.Array, qvel: jax.Array | None = None, impl: str = "jax",

@@ -34,10 +34,25 @@ def test_unknown_config_key_is_an_error():
 
 
 def test_parse_flags(tmp_path):
-    cfg, out, resume, overwrite = tracker.parse(
-        ["--preset", "smoke", "--envs", "32", "--steps", "1000", "--impl", "jax", "--out", str(tmp_path / "r")]
+    cfg, out, resume, overwrite, time_limit = tracker.parse(
+        ["--preset", "smoke", "--envs", "32", "--steps", "1000", "--impl", "jax", "--out", str(tmp_path / "r"),
+         "--time-limit", "90"]
     )
     assert cfg.ppo.num_envs == 32 and cfg.iterations == -(-1000 // (32 * 24)) and not resume and not overwrite
+    assert time_limit == 90.0 and tracker.parse([])[4] is None
     assert dataclasses.replace(cfg, iterations=1).iterations == 1
     with pytest.raises(SystemExit):
         tracker.parse(["--resume", str(tmp_path / "missing")])
+
+
+def test_time_limit_stops_with_a_resumable_checkpoint(tmp_path):
+    # A zero time limit ends the run after its first iteration with everything --resume needs.
+    cfg, out, *_ = tracker.parse(["--envs", "8", "--iterations", "50", "--out", str(tmp_path / "r")])
+    tracker.train(cfg, out, quiet=True, time_limit=0.0)
+    assert checkpoint.latest_step(out / "ckpt") == 1
+    assert (out / "policy.msgpack").is_file() and (out / "curves.png").is_file()
+    assert json.loads((out / "config.json").read_text())["iterations"] == 50
+    rows = (out / "metrics.csv").read_text().splitlines()
+    assert len(rows) == 2 and float(rows[1].split(",")[0]) == 1
+    with pytest.raises(SystemExit, match="--resume"):
+        tracker.train(cfg, out, quiet=True)

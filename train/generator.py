@@ -57,6 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="run folder (default: runs/generator_<preset>_<state-dim>)")
     p.add_argument("--resume", default=None, help="run folder to resume (its config.json is used)")
     p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--ckpt-every", type=int, default=None, help="checkpoint every N steps (0: only at the end)")
+    p.add_argument("--log-every", type=int, default=None, help="log (and validate) every N steps")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     return p
 
@@ -94,6 +96,10 @@ def resolve_config(args: argparse.Namespace) -> GeneratorConfig:
         t = dataclasses.replace(t, lr=args.lr)
     if args.seed is not None:
         t = dataclasses.replace(t, seed=args.seed)
+    if args.ckpt_every is not None:
+        t = dataclasses.replace(t, ckpt_every=args.ckpt_every)
+    if args.log_every is not None:
+        t = dataclasses.replace(t, log_every=args.log_every)
     return cfg.replace(data=d, train=t, sampler=s)
 
 

@@ -300,7 +300,7 @@ class TrainState:
     normalizer: norm_lib.NormalizerState
     sampler: sampler_lib.SamplerState
     lr_factor: jax.Array  # () f32, shared lr factor (KL-adaptive)
-    env_state: Any  # env State, leaves (num_envs, ...), sharded across devices
+    env_state: Any  # env State, leaves (num_envs, ...) sharded across devices (see _env_state_specs)
     episode_return: jax.Array  # (num_envs,) return of the running episodes, sharded
     key: jax.Array  # (2,) uint32 PRNG key, replicated
     iteration: jax.Array  # () int32 completed iterations
@@ -346,11 +346,29 @@ def make_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
     return Mesh(np.asarray(devices), (AXIS,))
 
 
-def _state_specs(steps_per_iteration: int) -> TrainState:
+def _env_state_specs(env: Any, num_envs: int, env_shapes: Any) -> Any:
+    """PartitionSpec per env State leaf: split along the env axis, except leaves the env declares shared
+    by the whole batch (`env.shared_leaves(state)`, e.g. MJX-warp's pooled contact buffer): those are
+    per-device scratch, replicated in the specs and never read across envs."""
+    shared = env.shared_leaves(env_shapes) if hasattr(env, "shared_leaves") else jax.tree.map(
+        lambda _: False, env_shapes)
+
+    def spec(path, leaf, is_shared):
+        if is_shared:
+            return P()
+        if leaf.ndim == 0 or leaf.shape[0] != num_envs:
+            raise ValueError(f"env State leaf {jax.tree_util.keystr(path)} has shape {leaf.shape}: every "
+                             f"per-env leaf needs the leading dim num_envs={num_envs}")
+        return P(AXIS)
+
+    return jax.tree_util.tree_map_with_path(spec, env_shapes, shared)
+
+
+def _state_specs(steps_per_iteration: int, env_specs: Any) -> TrainState:
     rep, shard = P(), P(AXIS)
     return TrainState(
         actor_params=rep, critic_params=rep, actor_opt_state=rep, critic_opt_state=rep, normalizer=rep,
-        sampler=rep, lr_factor=rep, env_state=shard, episode_return=shard, key=rep, iteration=rep,
+        sampler=rep, lr_factor=rep, env_state=env_specs, episode_return=shard, key=rep, iteration=rep,
         steps_per_iteration=steps_per_iteration,
     )
 
@@ -416,7 +434,9 @@ def make_train_fns(
     actor_tx = _optimizer(cfg, cfg.actor_lr)
     critic_tx = _optimizer(cfg, cfg.critic_lr)
     steps_per_iteration = cfg.num_envs * cfg.rollout_len
-    specs = _state_specs(steps_per_iteration)
+    probs0 = sampler_lib.probabilities(sampler_lib.init(num_bins, sampler_cfg, bin_clip), sampler_cfg)
+    env_shapes = jax.eval_shape(env.reset, jax.random.PRNGKey(0), probs0, env_params)
+    specs = _state_specs(steps_per_iteration, _env_state_specs(env, cfg.num_envs, env_shapes))
 
     def normalize(normalizer: norm_lib.NormalizerState, obs: Mapping[str, jax.Array]) -> dict[str, jax.Array]:
         return norm_lib.normalize(normalizer, obs, norm_cfg) if cfg.normalize_obs else dict(obs)
@@ -576,11 +596,6 @@ def make_train_fns(
         k_env, k_actor, k_critic, k_state = jax.random.split(key, 4)
         sampler_state = sampler_lib.init(num_bins, sampler_cfg, bin_clip)
         env_state = env.reset(k_env, sampler_lib.probabilities(sampler_state, sampler_cfg), env_params)
-        for leaf in jax.tree.leaves(env_state):
-            if leaf.ndim == 0 or leaf.shape[0] != cfg.num_envs:
-                raise ValueError(
-                    f"every env State leaf needs leading dim num_envs={cfg.num_envs}, got {leaf.shape}"
-                )
         obs1 = jax.tree.map(lambda x: x[:1], env_state.obs)
         normalizer = norm_lib.init(jax.tree.map(lambda x: x[0], obs1), norm_cfg)
         nobs1 = normalize(normalizer, obs1)

@@ -137,7 +137,9 @@ def export(out: pathlib.Path, ts: Any, cfg: TrackerConfig, meta) -> pathlib.Path
 
 
 def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bool = False,
-          overwrite: bool = False) -> Any:
+          overwrite: bool = False, time_limit: float | None = None) -> Any:
+    """Run (or resume) PPO into `out`. `time_limit` (s) stops after the first iteration that ends past it,
+    with a checkpoint and the exported policy, so that `--resume` continues from there."""
     ckpt_dir = out / "ckpt"
     if not resume and checkpoint.latest_step(ckpt_dir) is not None:
         if not overwrite:
@@ -165,7 +167,8 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
     for it in range(start, cfg.iterations):
         ts, m = iteration_fn(ts)
         done = it + 1
-        if done % cfg.log_every == 0 or done == cfg.iterations or done == start + 1:
+        out_of_time = time_limit is not None and time.perf_counter() - t_start > time_limit
+        if done % cfg.log_every == 0 or done == cfg.iterations or done == start + 1 or out_of_time:
             m = jax.device_get(m)
             if usage is not None:
                 m.update(jax.device_get(usage(ts.actor_params, ts.normalizer, ts.env_state.obs)))
@@ -182,16 +185,20 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
                 rest = (cfg.iterations - done) * steps_per_it
                 print(runlog.progress_line(done * steps_per_it, cfg.iterations * steps_per_it, rate,
                                            now - t_start, extra) + ("" if rest else " done"), flush=True)
-        if done % cfg.checkpoint_every == 0 or done == cfg.iterations:
+        if done % cfg.checkpoint_every == 0 or done == cfg.iterations or out_of_time:
             if checkpoint.latest_step(ckpt_dir) != done:
                 checkpoint.save(ckpt_dir, done, ts, conf)
             export(out, ts, cfg, meta)
+        if out_of_time:
+            print(f"time limit {time_limit:.0f} s reached at iteration {done}: checkpoint written; continue with "
+                  f"--resume {out}", flush=True)
+            break
     runlog.plot_curves(out / "metrics.csv", out / "curves.png", "env_steps", CURVES,
                        f"tracker {cfg.preset}/{cfg.policy}")
     return ts
 
 
-def parse(argv: list[str] | None = None) -> tuple[TrackerConfig, pathlib.Path, bool, bool]:
+def parse(argv: list[str] | None = None) -> tuple[TrackerConfig, pathlib.Path, bool, bool, float | None]:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="smoke", choices=["smoke", "gpu", "paper"])
     p.add_argument("--policy", default="ifsq", choices=["ifsq", "mlp"])
@@ -205,6 +212,8 @@ def parse(argv: list[str] | None = None) -> tuple[TrackerConfig, pathlib.Path, b
     p.add_argument("--out", default="runs/tracker")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR (its config.json)")
     p.add_argument("--overwrite", action="store_true", help="start over in an --out that holds a run")
+    p.add_argument("--time-limit", type=float, default=None, metavar="S",
+                   help="stop (with a checkpoint) after the first iteration that ends S seconds into the run")
     a = p.parse_args(argv)
     if a.resume:
         out = pathlib.Path(a.resume)
@@ -228,12 +237,12 @@ def parse(argv: list[str] | None = None) -> tuple[TrackerConfig, pathlib.Path, b
     if a.iterations is not None or a.steps is not None:
         n = a.iterations if a.iterations is not None else -(-a.steps // (cfg.ppo.num_envs * cfg.ppo.rollout_len))
         cfg = dataclasses.replace(cfg, iterations=n)
-    return cfg, out, a.resume is not None, a.overwrite
+    return cfg, out, a.resume is not None, a.overwrite, a.time_limit
 
 
 def main(argv: list[str] | None = None) -> None:
-    cfg, out, resume, overwrite = parse(argv)
-    train(cfg, out, resume=resume, overwrite=overwrite)
+    cfg, out, resume, overwrite, time_limit = parse(argv)
+    train(cfg, out, resume=resume, overwrite=overwrite, time_limit=time_limit)
 
 
 if __name__ == "__main__":
