@@ -33,6 +33,22 @@ class CsvLog:
                 w.writerow(self.keys)
             w.writerow([scalars.get(k, math.nan) for k in self.keys])
 
+    def truncate(self, key: str, upto: float) -> dict[str, float]:
+        """Drop the rows whose `key` is above `upto` (logged after the checkpoint a run resumes from) and
+        return the last row kept ({} if none)."""
+        if not self.path.exists():
+            return {}
+        with self.path.open() as f:
+            rows = list(csv.reader(f))
+        if not rows:
+            return {}
+        head, body = rows[0], [r for r in rows[1:] if float(r[rows[0].index(key)]) <= upto]
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with tmp.open("w", newline="") as f:
+            csv.writer(f).writerows([head, *body])
+        tmp.replace(self.path)
+        return {k: float(v) for k, v in zip(head, body[-1])} if body else {}
+
     def read(self) -> dict[str, np.ndarray]:
         with self.path.open() as f:
             rows = list(csv.reader(f))

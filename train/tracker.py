@@ -159,6 +159,8 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
         start = int(ts.iteration)
         print(f"resumed from {ckpt_dir} at iteration {start}")
     log = runlog.CsvLog(out / "metrics.csv", resume=resume)
+    # rows logged after the checkpoint we resume from are dropped; wall time continues from the last kept row
+    wall0 = log.truncate("iteration", start).get("wall_s", 0.0) if resume else 0.0
     usage = code_usage_fn(actor, cfg)
     steps_per_it = cfg.ppo.num_envs * cfg.ppo.rollout_len
     t_start, t_last, it_last = time.perf_counter(), time.perf_counter(), start
@@ -175,7 +177,7 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
             now = time.perf_counter()
             rate = (done - it_last) * steps_per_it / max(now - t_last, 1e-9)
             t_last, it_last = now, done
-            row = {"iteration": done, "env_steps": done * steps_per_it, "wall_s": now - t_start,
+            row = {"iteration": done, "env_steps": done * steps_per_it, "wall_s": wall0 + now - t_start,
                    "steps_per_s": rate, **{k: v for k, v in m.items() if np.ndim(v) == 0}}
             log.write(row)
             if not quiet:
