@@ -45,14 +45,33 @@ def test_parse_flags(tmp_path):
         tracker.parse(["--resume", str(tmp_path / "missing")])
 
 
-def test_time_limit_stops_with_a_resumable_checkpoint(tmp_path):
-    # A zero time limit ends the run after its first iteration with everything --resume needs.
-    cfg, out, *_ = tracker.parse(["--envs", "8", "--iterations", "50", "--out", str(tmp_path / "r")])
+def test_time_limit_stops_with_a_resumable_checkpoint(tmp_path, monkeypatch):
+    # train.tracker's loop on the toy env (the TrackingEnv iteration takes a minute to compile on this CPU):
+    # a zero time limit ends the run after one iteration with a checkpoint, the deploy file and curves;
+    # --resume continues from the checkpoint, dropping CSV rows logged after it.
+    import types
+
+    from train import ppo
+    from train.toy_env import PointMassConfig, PointMassEnv, ToyActor, ToyCritic
+
+    def toy_build(cfg, devices=None):
+        env = PointMassEnv(PointMassConfig(num_envs=cfg.ppo.num_envs))
+        init_fn, iteration_fn = ppo.make_train_fns(env, ToyActor(), ToyCritic(), cfg.ppo, sampler_cfg=cfg.sampler)
+        return env, None, init_fn, iteration_fn, ToyActor(), types.SimpleNamespace(clip_names=("toy",))
+
+    monkeypatch.setattr(tracker, "build", toy_build)
+    cfg, out, *_ = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "50", "--out",
+                                  str(tmp_path / "r")])
     tracker.train(cfg, out, quiet=True, time_limit=0.0)
     assert checkpoint.latest_step(out / "ckpt") == 1
     assert (out / "policy.msgpack").is_file() and (out / "curves.png").is_file()
     assert json.loads((out / "config.json").read_text())["iterations"] == 50
-    rows = (out / "metrics.csv").read_text().splitlines()
-    assert len(rows) == 2 and float(rows[1].split(",")[0]) == 1
     with pytest.raises(SystemExit, match="--resume"):
         tracker.train(cfg, out, quiet=True)
+    with (out / "metrics.csv").open("a") as f:  # a row logged after the checkpoint by a run that then died
+        f.write("7" + ",0" * (len((out / "metrics.csv").read_text().splitlines()[0].split(",")) - 1) + "\n")
+    ts = tracker.train(cfg, out, resume=True, quiet=True, time_limit=0.0)
+    assert int(ts.iteration) == 2 and checkpoint.latest_step(out / "ckpt") == 2
+    rows = [r.split(",") for r in (out / "metrics.csv").read_text().splitlines()[1:]]
+    assert [float(r[0]) for r in rows] == [1.0, 2.0]
+    assert float(rows[1][2]) >= float(rows[0][2])  # wall time continues across the resume
