@@ -42,7 +42,9 @@ class CsvLog:
             rows = list(csv.reader(f))
         if not rows:
             return {}
-        head, body = rows[0], [r for r in rows[1:] if float(r[rows[0].index(key)]) <= upto]
+        head = rows[0]
+        col = head.index(key)
+        body = [r for r in rows[1:] if float(r[col]) <= upto]
         tmp = self.path.with_name(self.path.name + ".tmp")
         with tmp.open("w", newline="") as f:
             csv.writer(f).writerows([head, *body])

@@ -67,7 +67,7 @@ def shared_leaves(data: mjx.Data) -> mjx.Data:
     (the pooled contact buffer and its counters), which have no per-env leading axis. All False for 'jax'."""
     from mujoco.mjx._src import types as mjx_types
 
-    if data.impl != mjx_types.Impl.WARP:
+    if data.impl.name != "WARP":
         return jax.tree.map(lambda _: False, data)
     batched = mjx_types.mjxw_types._BATCH_DIM["Data"]  # the table mjx.Data.where uses for the same purpose
 

@@ -38,7 +38,7 @@ for stage in ${STAGES:-bench-warp tracker}; do
                  --impl "${IMPL:-warp}" --out "$HJ/tracker"); fi
       tl=$(( $(left) - ${RESERVE:-45} ))
       timeout $(( tl + 40 )) python3 -m train.tracker "${args[@]}" --time-limit "$tl" >> "$R/train.log" 2>&1
-      echo "tracker rc=$?"; grep -v "limit reached\|warn_overflow" "$R/train.log" | grep -v '^\s*$' | tail -4 ;;
+      echo "tracker rc=$?"; grep -v '^\s*$' "$R/train.log" | tail -4 ;;
     generator)
       timeout 150 python3 -m heracles_jax.generator.bench --presets small paper --batch-size 16384 \
         --train-preset small > "$R/generator_bench.json" 2> "$R/generator_bench.err"

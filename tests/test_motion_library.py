@@ -28,6 +28,9 @@ from heracles_jax.motion import library as L
 from heracles_jax.motion.__main__ import main as cli
 from heracles_jax.motion.process import FRAME_FIELDS
 
+# the library's integer index arrays (everything that is not a per-frame field)
+INDEX_FIELDS = ("frame_clip", "clip_start", "clip_length", "clip_category", "bin_start", "bin_length", "bin_clip")
+
 
 @pytest.fixture(scope="module")
 def model():
@@ -69,15 +72,7 @@ def test_field_names_shapes_dtypes(small):
         a = getattr(lib, k)
         assert isinstance(a, jax.Array) and a.shape == s, k
         assert a.dtype == (jnp.int32 if k.startswith(("frame_", "clip_", "bin_")) else jnp.float32), k
-    assert set(FRAME_FIELDS) | {
-        "frame_clip",
-        "clip_start",
-        "clip_length",
-        "clip_category",
-        "bin_start",
-        "bin_length",
-        "bin_clip",
-    } == {f.name for f in dataclasses.fields(lib)}
+    assert set(FRAME_FIELDS) | set(INDEX_FIELDS) == {f.name for f in dataclasses.fields(lib)}
     np.testing.assert_array_equal(lib.clip_start, [0, 120, 157])
     np.testing.assert_array_equal(
         np.asarray(lib.frame_clip)[[0, 119, 120, 156, 157, n - 1]], [0, 0, 1, 1, 2, 2]
@@ -160,15 +155,7 @@ def test_cache_roundtrip_reconstruction_error(small, tmp_path):
     p = save_library(tmp_path / "lib.npz", lib, meta)
     lib2, meta2 = load_library(p)
     assert meta2 == meta
-    for k in (
-        "frame_clip",
-        "clip_start",
-        "clip_length",
-        "clip_category",
-        "bin_start",
-        "bin_length",
-        "bin_clip",
-    ):
+    for k in INDEX_FIELDS:
         np.testing.assert_array_equal(getattr(lib2, k), getattr(lib, k))
     tol = dict(
         qpos=6e-5,
