@@ -114,6 +114,12 @@ def test_resolve_config_flags(tmp_path):
     assert cfg.name == "smoke" and cfg.state_dim == 35 and cfg.train.steps == 7 and cfg.train.seed == 3
     assert not cfg.sampler.warm_start and not cfg.data.noisy_state and not cfg.data.kin_weighting
     assert cfg.sampler.inpaint
+    cfg = tg.resolve_config(p.parse_args(["--ckpt-every", "40", "--log-every", "20"]))
+    assert cfg.train.ckpt_every == 40 and cfg.train.log_every == 20
+    with pytest.raises(ValueError, match="ckpt_every"):
+        tg.resolve_config(p.parse_args(["--ckpt-every", "-1"]))
+    with pytest.raises(ValueError, match="log_every"):
+        tg.resolve_config(p.parse_args(["--log-every", "0"]))
     cfg = tg.resolve_config(p.parse_args(["--preset", "paper", "--epochs", "2"]))
     assert cfg.train.epochs == 2 and cfg.train.steps == 0 and cfg.model.width == 512
     assert flow.total_steps(cfg.train, 1000) == 2 * 4  # ceil(1000 / 256) steps per epoch

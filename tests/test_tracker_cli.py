@@ -40,6 +40,8 @@ def test_parse_flags(tmp_path):
     )
     assert cfg.ppo.num_envs == 32 and cfg.iterations == -(-1000 // (32 * 24)) and not resume and not overwrite
     assert time_limit == 90.0 and tracker.parse([])[4] is None
+    with pytest.raises(SystemExit):
+        tracker.parse(["--time-limit", "-1"])
     assert dataclasses.replace(cfg, iterations=1).iterations == 1
     with pytest.raises(SystemExit):
         tracker.parse(["--resume", str(tmp_path / "missing")])

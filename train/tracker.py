@@ -217,6 +217,8 @@ def parse(argv: list[str] | None = None) -> tuple[TrackerConfig, pathlib.Path, b
     p.add_argument("--time-limit", type=float, default=None, metavar="S",
                    help="stop (with a checkpoint) after the first iteration that ends S seconds into the run")
     a = p.parse_args(argv)
+    if a.time_limit is not None and a.time_limit < 0:
+        p.error(f"--time-limit must be >= 0 seconds, got {a.time_limit}")
     if a.resume:
         out = pathlib.Path(a.resume)
         path = out / "config.json"

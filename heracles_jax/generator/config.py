@@ -103,8 +103,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.batch_size <= 0 or self.log_every <= 0:
             raise ValueError(f"TrainConfig: batch_size and log_every must be positive; got {self}")
-        if self.steps < 0 or self.epochs < 0:
-            raise ValueError(f"TrainConfig: steps and epochs must be >= 0; got {self}")
+        if self.steps < 0 or self.epochs < 0 or self.ckpt_every < 0:
+            raise ValueError(f"TrainConfig: steps, epochs and ckpt_every must be >= 0; got {self}")
 
 
 @dataclasses.dataclass(frozen=True)
