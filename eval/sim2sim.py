@@ -37,6 +37,7 @@ from eval import parallel  # noqa: E402
 from eval.policy import MethodSpec, parse_method, tracker_file  # noqa: E402
 from eval.rollout import RolloutConfig  # noqa: E402
 from eval.sets import SET_NAMES, PushConfig, build_sets, stable_seed  # noqa: E402
+from heracles_jax import cli  # noqa: E402
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 SMOKE_TRACKER_ITERATIONS = 10
@@ -106,7 +107,9 @@ def train_smoke(runs_dir: str | pathlib.Path, tracker_iterations: int = SMOKE_TR
     return [MethodSpec("iFSQ", str(trk)), MethodSpec("Heracles", str(trk), str(gen))]
 
 
-def check_methods(methods: Sequence[MethodSpec]) -> None:
+def check_methods(methods: Sequence[MethodSpec], load: bool = True) -> None:
+    """Duplicate names and missing files, then (`load`) each artifact is read here, in the main process, so a
+    corrupt file is one clear error line instead of a traceback from a worker."""
     names = [m.name for m in methods]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
@@ -119,6 +122,14 @@ def check_methods(methods: Sequence[MethodSpec]) -> None:
             g = g / "generator.msgpack" if g.is_dir() else g
             if not g.is_file():
                 raise SystemExit(f"error: method {m.name!r}: generator {g} not found")
+    if load:
+        from eval.policy import load_generator, load_tracker
+
+        for m in methods:
+            with cli.bad_input((ValueError, OSError, KeyError, TypeError), prefix=f"method {m.name!r}: "):
+                load_tracker(m.tracker)
+                if m.generator:
+                    load_generator(m.generator, m.sampler_overrides())
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -196,7 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def resolve_methods(args: argparse.Namespace, log=print) -> tuple[list[MethodSpec], str]:
     if args.method:
-        return [parse_method(m) for m in args.method], "command line"
+        with cli.bad_input(ValueError):
+            return [parse_method(m) for m in args.method], "command line"
     methods = default_methods(args.checkpoints)
     if methods:
         return methods, f"checkpoints in {args.checkpoints}"
@@ -244,7 +256,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     baseline = args.baseline or methods[0].name
     if baseline not in [m.name for m in methods]:
         raise SystemExit(f"error: --baseline {baseline!r} is not one of {[m.name for m in methods]}")
-    lib, meta = load_motions(list(args.motions) if args.motions else None)
+    with cli.bad_input(prefix="--motions: "):
+        lib, meta = load_motions(list(args.motions) if args.motions else None)
     sweep = any(p > 0 for p in args.push_sweep)
     names = list(dict.fromkeys(list(args.sets) + ([args.push_set] if sweep else [])))
     sets = build_sets(lib, meta, names, args.max_seconds, args.hold_seconds, args.max_clips)
@@ -292,4 +305,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli.run(main))

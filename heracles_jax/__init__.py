@@ -36,3 +36,7 @@ def _limit_xla_cpu_pool() -> None:
 
 
 _limit_xla_cpu_pool()
+
+from heracles_jax import mjx_warp as _mjx_warp  # noqa: E402
+
+_mjx_warp.import_mjx_quietly()  # mujoco.mjx prints "Failed to import warp" without warp-lang: hold that back

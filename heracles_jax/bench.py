@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 
-from heracles_jax import robot, sim
+from heracles_jax import cli, robot, sim
 
 
 def _time(fn: Callable, *args, repeats: int = 3) -> tuple[float, float]:
@@ -118,4 +119,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run(main))

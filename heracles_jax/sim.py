@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import mujoco
 from mujoco import mjx
 
-from heracles_jax import robot
+from heracles_jax import mjx_warp, robot
 
 IMPLS = ("jax", "warp")
 
@@ -23,10 +23,7 @@ def put_model(mj_model: mujoco.MjModel | None = None, impl: str = "jax") -> mjx.
     if mj_model is None:
         mj_model = robot.load_mj_model()
     if impl == "warp":
-        try:
-            import warp  # noqa: F401
-        except ImportError as e:  # pragma: no cover - depends on the optional extra
-            raise ImportError("impl='warp' needs warp-lang: pip install -e '.[warp]'") from e
+        mjx_warp.require_warp()  # one clear error when warp-lang is absent
     mx = mjx.put_model(mj_model, impl=impl)
     if impl == "warp":
         # The solver runs a deliberately small, measured iteration budget (robot.py options): its
@@ -56,6 +53,7 @@ def blank_data(mj_model: mujoco.MjModel, impl: str = "jax", num_envs: int = 1,
     `contact_pool_use` (1 means the pool is full and contacts were dropped)."""
     if impl != "warp":
         return mjx.make_data(mj_model, impl=impl)
+    mjx_warp.require_warp()
     if num_envs < 1 or contacts_per_env < 1 or constraints_per_env < 1:
         raise ValueError(f"blank_data: num_envs, contacts_per_env, constraints_per_env must be >= 1; got "
                          f"{num_envs}, {contacts_per_env}, {constraints_per_env}")

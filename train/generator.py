@@ -29,6 +29,7 @@ import jax
 import numpy as np
 
 from heracles_jax import checkpoint as ckpt
+from heracles_jax import cli
 from heracles_jax.generator import dataset as ds
 from heracles_jax.generator import flow
 from heracles_jax.generator.config import PRESETS, GeneratorConfig
@@ -250,7 +251,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     meta_path = out / "run.json"
     if args.resume and not sources and meta_path.is_file():
         sources = json.loads(meta_path.read_text()).get("motions")
-    motion = load_motions(sources, cfg.fps)
+    with cli.bad_input():
+        motion = load_motions(sources, cfg.fps)
     out.mkdir(parents=True, exist_ok=True)
     meta_path.write_text(json.dumps({"motions": sources, "argv": list(argv or sys.argv[1:])}, indent=2))
     print(f"generator: preset {cfg.name}, {cfg.state_dim}-D state, {param_count(cfg):,} parameters, "
@@ -263,4 +265,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli.run(main))

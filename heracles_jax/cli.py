@@ -1,0 +1,48 @@
+"""How every command-line entry point reports bad input: one line on stderr, ``error: ...``, exit status 1.
+
+    if __name__ == "__main__":
+        sys.exit(cli.run(main))          # BAD_INPUT raised anywhere below main -> one line, status 1
+
+    with cli.bad_input():                 # inside: ValueError / OSError / KeyError are the user's input
+        lib, meta = load_motions(paths)
+
+Both go through SystemExit("error: ..."), so tests can call `main(argv)` and check `SystemExit`. Anything
+else (a bug) keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterator, Sequence
+from typing import NoReturn
+
+from heracles_jax.mjx_warp import WarpUnavailableError
+from heracles_jax.motion.validate import MotionFormatError
+
+# Errors that always mean "bad input" (a path, a file, an optional extra), wherever they are raised.
+BAD_INPUT: tuple[type[BaseException], ...] = (MotionFormatError, FileNotFoundError, NotADirectoryError,
+                                              IsADirectoryError, PermissionError, WarpUnavailableError)
+
+
+def fail(message: object) -> NoReturn:
+    """Stop the command with one line ``error: <message>`` on stderr and exit status 1."""
+    text = " ".join(str(message).split()) or "failed"
+    raise SystemExit(text if text.startswith("error:") else f"error: {text}")
+
+
+@contextlib.contextmanager
+def bad_input(types: tuple[type[BaseException], ...] = (ValueError, OSError, KeyError),
+              prefix: str = "") -> Iterator[None]:
+    """Inside the block, `types` are the user's fault: report them with `fail` (optionally prefixed)."""
+    try:
+        yield
+    except types as e:
+        msg = e.args[0] if isinstance(e, KeyError) and e.args else e
+        fail(f"{prefix}{msg}")
+
+
+def run(main: Callable[[Sequence[str] | None], int | None], argv: Sequence[str] | None = None) -> int:
+    """`main(argv)` with BAD_INPUT turned into one line and status 1; returns main's status (None -> 0)."""
+    with bad_input(BAD_INPUT):
+        return int(main(argv) or 0)
+    return 1  # pragma: no cover - bad_input exits

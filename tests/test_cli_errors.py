@@ -1,0 +1,111 @@
+"""Bad input on the command line: one `error: ...` line, non-zero status; no warp noise unless asked for."""
+
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+from heracles_jax import cli, mjx_warp
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TRACKER = ROOT / "checkpoints" / "tracker" / "policy.msgpack"
+GENERATOR = ROOT / "checkpoints" / "generator" / "generator.msgpack"
+
+
+def _py(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    return subprocess.run([sys.executable, *args], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _one_error_line(proc: subprocess.CompletedProcess, *words: str) -> str:
+    assert proc.returncode != 0, proc.stdout + proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    assert "Traceback" not in proc.stderr and "Failed to import" not in proc.stdout  # (only in the error line)
+    for w in words:
+        assert w in lines[0], lines[0]
+    return lines[0]
+
+
+def test_no_warp_messages_on_import():
+    proc = _py("-c", "import envs.randomize, envs.tracking, heracles_jax.sim, heracles_jax.generator.weights")
+    assert proc.returncode == 0, proc.stderr
+    assert "Failed to import" not in proc.stdout + proc.stderr
+
+
+@pytest.mark.skipif(mjx_warp.warp_available(), reason="warp-lang is installed here")
+def test_warp_request_without_warp_is_one_clear_error():
+    from heracles_jax import sim
+
+    with pytest.raises(mjx_warp.WarpUnavailableError) as e:
+        sim.put_model(impl="warp")
+    msg = str(e.value)
+    assert "\n" not in msg and "warp-lang" in msg and ".[warp]" in msg and "No module named" in msg
+    with pytest.raises(SystemExit) as e:
+        cli.run(lambda argv: sim.put_model(impl="warp"))
+    assert str(e.value.code).startswith("error: impl='warp' needs warp-lang")
+
+
+def test_cli_helpers():
+    def missing(argv):
+        raise FileNotFoundError("x.npz: no such file")
+
+    with pytest.raises(SystemExit) as e:
+        cli.run(missing)
+    assert e.value.code == "error: x.npz: no such file"
+    assert cli.run(lambda argv: None) == 0 and cli.run(lambda argv: 3) == 3
+    with pytest.raises(SystemExit) as e, cli.bad_input(prefix="--motions: "):
+        raise KeyError("joint_pos")
+    assert e.value.code == "error: --motions: joint_pos"
+    with pytest.raises(ZeroDivisionError):  # a bug keeps its traceback
+        cli.run(lambda argv: 1 / 0)
+
+
+def test_sim2sim_missing_motions(capsys):
+    from eval import sim2sim
+
+    with pytest.raises(SystemExit) as e:
+        sim2sim.main(["--method", f"X={TRACKER}", "--motions", "/nonexistent/motions.npz", "--quiet"])
+    assert e.value.code == "error: --motions: /nonexistent/motions.npz: no such file or folder"
+
+
+@pytest.mark.parametrize("content", [b"", b"\x93not msgpack at all" * 7, "truncated"])
+def test_sim2sim_corrupt_policy(tmp_path, content):
+    from eval import sim2sim
+
+    bad = tmp_path / "policy.msgpack"
+    bad.write_bytes(TRACKER.read_bytes()[:5000] if content == "truncated" else content)
+    with pytest.raises(SystemExit) as e:
+        sim2sim.main(["--method", f"X={bad}", "--quiet", "--out", str(tmp_path / "out")])
+    assert str(e.value.code).startswith(f"error: method 'X': {bad}"), e.value.code
+
+
+def test_sim2sim_corrupt_generator(tmp_path):
+    from eval import sim2sim
+
+    bad = tmp_path / "generator.msgpack"
+    bad.write_bytes(GENERATOR.read_bytes()[:3000])
+    with pytest.raises(SystemExit) as e:
+        sim2sim.main(["--method", f"H={TRACKER}+{bad}", "--quiet", "--out", str(tmp_path / "out")])
+    assert str(e.value.code).startswith(f"error: method 'H': {bad}"), e.value.code
+
+
+def test_sim2sim_subprocess_corrupt_policy(tmp_path):
+    bad = tmp_path / "policy.msgpack"
+    bad.write_bytes(b"garbage")
+    proc = _py("-m", "eval.sim2sim", "--method", f"X={bad}", "--quiet", "--out", str(tmp_path / "out"))
+    _one_error_line(proc, "method 'X'", str(bad), "not a policy file")
+
+
+def test_generator_cli_missing_motions(tmp_path):
+    proc = _py("-m", "train.generator", "--motions", "/nonexistent/m.npz", "--out", str(tmp_path / "g"))
+    _one_error_line(proc, "/nonexistent/m.npz")
+
+
+@pytest.mark.skipif(mjx_warp.warp_available(), reason="warp-lang is installed here")
+def test_bench_cli_warp_without_warp():
+    proc = _py("-m", "heracles_jax.bench", "--impl", "warp", "--envs", "1", "--steps", "1")
+    _one_error_line(proc, "impl='warp' needs warp-lang")
