@@ -173,7 +173,7 @@ def export_untrained_tracker(path: str | pathlib.Path, policy: str = "ifsq", see
     from eval.observe import Observer, frames_to_rows, window_indices
     from heracles_jax import networks
     from heracles_jax.motion import process
-    from train import normalizer as norm_lib
+    from heracles_jax import normalizer as norm_lib
     from train import tracker as tt
 
     cfg = tt.TrackerConfig.preset_config(preset, policy)

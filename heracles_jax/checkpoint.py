@@ -29,6 +29,8 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from heracles_jax.normalizer import NormalizerState
+
 POLICY_FORMAT = "heracles-policy-v1"
 _MAX_LISTED = 8
 
@@ -63,7 +65,7 @@ def _canonical(config: Any) -> Any:
     return json.loads(json.dumps(config_to_dict(config), sort_keys=True))
 
 
-def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
+def config_diff(a: Any, b: Any, prefix: str = "") -> list[str]:
     """Human-readable differences between two JSON trees a (checkpoint) and b (current)."""
     if isinstance(a, dict) and isinstance(b, dict):
         out = []
@@ -74,7 +76,7 @@ def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
             elif k not in b:
                 out.append(f"{p}: checkpoint {a[k]!r}, absent in current config")
             else:
-                out += _diff(a[k], b[k], p)
+                out += config_diff(a[k], b[k], p)
         return out
     return [] if a == b else [f"{prefix or '<root>'}: checkpoint {a!r} != current {b!r}"]
 
@@ -227,7 +229,7 @@ def restore(
                 for k in ignore_config_keys:
                     saved_cfg.pop(k, None)
                     cur.pop(k, None)
-            diffs = _diff(saved_cfg, cur)
+            diffs = config_diff(saved_cfg, cur)
             if diffs:
                 raise CheckpointMismatchError(
                     f"config of checkpoint {where} differs from the current run's: {_listing(diffs)}"
@@ -277,7 +279,7 @@ def export_policy(path: str | os.PathLike, params: Any, normalizer: Any, config:
 
 def load_policy(path: str | os.PathLike) -> tuple[Any, Any, dict]:
     """(params, normalizer, config) from export_policy's file; normalizer is a
-    train.normalizer.NormalizerState (None when exported without one), leaves numpy."""
+    heracles_jax.normalizer.NormalizerState (None when exported without one), leaves numpy."""
     path = pathlib.Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"policy file {path} does not exist")
@@ -289,8 +291,6 @@ def load_policy(path: str | os.PathLike) -> tuple[Any, Any, dict]:
         raise ValueError(f"{path} is not a {POLICY_FORMAT} file (format={payload.get('format')!r})")
     normalizer = None
     if payload["has_normalizer"]:
-        from train.normalizer import NormalizerState  # run-time statistics type (lazy: no import cycle)
-
         n = payload["normalizer"]
         normalizer = NormalizerState(count=np.asarray(n["count"]), mean=dict(n["mean"]), m2=dict(n["m2"]))
     return payload["params"], normalizer, json.loads(payload["config"])

@@ -45,6 +45,7 @@ class MLP(nn.Module):
     layer_norm: bool = False
     kernel_init: Callable[..., Any] = nn.initializers.lecun_normal()
     final_kernel_init: Callable[..., Any] | None = None
+    dtype: Any = jnp.float32  # compute dtype (params stay float32; the output is float32)
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -54,12 +55,12 @@ class MLP(nn.Module):
             init = self.kernel_init
             if last and self.final_kernel_init is not None:
                 init = self.final_kernel_init
-            x = nn.Dense(width, kernel_init=init, name=f"dense_{i}")(x)
+            x = nn.Dense(width, kernel_init=init, dtype=self.dtype, name=f"dense_{i}")(x)
             if not last or self.activate_final:
                 if self.layer_norm:
-                    x = nn.LayerNorm(name=f"ln_{i}")(x)
+                    x = nn.LayerNorm(dtype=self.dtype, name=f"ln_{i}")(x)
                 x = self.activation(x)
-        return x
+        return x.astype(jnp.float32)
 
 
 def _flatten_last2(x: jax.Array) -> jax.Array:
@@ -72,12 +73,14 @@ class _ReconDecoder(nn.Module):
     hidden: Sequence[int]
     activation: Callable[[jax.Array], jax.Array] = nn.elu
     layer_norm: bool = False
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, z_q: jax.Array, out_shape: tuple[int, int]) -> jax.Array:
         t, d = out_shape
         y = MLP(
-            tuple(self.hidden) + (t * d,), activation=self.activation, layer_norm=self.layer_norm, name="mlp"
+            tuple(self.hidden) + (t * d,), activation=self.activation, layer_norm=self.layer_norm,
+            dtype=self.dtype, name="mlp"
         )(z_q)
         return y.reshape(z_q.shape[:-1] + (t, d))
 
@@ -100,18 +103,19 @@ class IFSQPolicy(nn.Module):
     init_log_std: float = 0.0
     activation: Callable[[jax.Array], jax.Array] = nn.elu
     layer_norm: bool = False
+    dtype: Any = jnp.float32  # matmul dtype; the quantizer, outputs and params stay float32
 
     def setup(self) -> None:
         check_levels(self.levels)
         self.encoder = MLP(
             tuple(self.encoder_hidden) + (self.latent_dim,), activation=self.activation,
-            layer_norm=self.layer_norm,
+            layer_norm=self.layer_norm, dtype=self.dtype,
         )
         self.recon_decoder = _ReconDecoder(self.recon_hidden, activation=self.activation,
-                                           layer_norm=self.layer_norm)
+                                           layer_norm=self.layer_norm, dtype=self.dtype)
         self.action_decoder = MLP(
             tuple(self.action_hidden) + (self.action_dim,), activation=self.activation,
-            layer_norm=self.layer_norm, final_kernel_init=_SMALL_INIT,
+            layer_norm=self.layer_norm, final_kernel_init=_SMALL_INIT, dtype=self.dtype,
         )
         self.log_std = self.param("log_std", nn.initializers.constant(self.init_log_std), (self.action_dim,))
 
@@ -137,12 +141,13 @@ class MLPActor(nn.Module):
     init_log_std: float = 0.0
     activation: Callable[[jax.Array], jax.Array] = nn.elu
     layer_norm: bool = False
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, obs: Mapping[str, jax.Array]) -> tuple[jax.Array, jax.Array, dict[str, jax.Array]]:
         mean = MLP(
             tuple(self.hidden) + (self.action_dim,), activation=self.activation, layer_norm=self.layer_norm,
-            final_kernel_init=_SMALL_INIT, name="mlp",
+            final_kernel_init=_SMALL_INIT, dtype=self.dtype, name="mlp",
         )(obs["bm"])
         log_std = self.param("log_std", nn.initializers.constant(self.init_log_std), (self.action_dim,))
         return mean, log_std, {}
@@ -154,12 +159,13 @@ class Critic(nn.Module):
     hidden: Sequence[int]
     activation: Callable[[jax.Array], jax.Array] = nn.elu
     layer_norm: bool = False
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, obs: Mapping[str, jax.Array]) -> jax.Array:
         v = MLP(
             tuple(self.hidden) + (1,), activation=self.activation, layer_norm=self.layer_norm,
-            final_kernel_init=_SMALL_INIT, name="mlp",
+            final_kernel_init=_SMALL_INIT, dtype=self.dtype, name="mlp",
         )(obs["privileged"])
         return v[..., 0]
 
@@ -183,6 +189,8 @@ def _as_widths(name: str, value: Sequence[int]) -> tuple[int, ...]:
         )
     return widths
 
+
+COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 
 _MLP_PAPER = (4096, 2048, 1024, 512, 256)  # Tab. 3: MLP actor and MLP critic
 
@@ -208,8 +216,11 @@ class TrackerNetConfig:
     action_dim: int = 29
     activation: str = "elu"
     layer_norm: bool = False
+    dtype: str = "float32"  # matmul dtype: "float32" (TF32 on the GPU) or "bfloat16"; params stay float32
 
     def __post_init__(self) -> None:
+        if self.dtype not in COMPUTE_DTYPES:
+            raise ValueError(f"TrackerNetConfig.dtype must be one of {sorted(COMPUTE_DTYPES)}; got {self.dtype!r}")
         if self.policy not in ("ifsq", "mlp"):
             raise ValueError(f"TrackerNetConfig.policy must be 'ifsq' or 'mlp'; got {self.policy!r}")
         if self.activation not in ACTIVATIONS:
@@ -252,17 +263,17 @@ class TrackerNetConfig:
 
 def make_tracker_networks(cfg: TrackerNetConfig) -> tuple[nn.Module, nn.Module]:
     """Builds (actor, critic) modules from the config."""
-    act = ACTIVATIONS[cfg.activation]
+    act, dtype = ACTIVATIONS[cfg.activation], COMPUTE_DTYPES[cfg.dtype]
     if cfg.policy == "ifsq":
         actor: nn.Module = IFSQPolicy(
             encoder_hidden=cfg.encoder_hidden, latent_dim=cfg.latent_dim, levels=cfg.levels,
             recon_hidden=cfg.recon_hidden, action_hidden=cfg.action_hidden, action_dim=cfg.action_dim,
-            init_log_std=cfg.init_log_std, activation=act, layer_norm=cfg.layer_norm,
+            init_log_std=cfg.init_log_std, activation=act, layer_norm=cfg.layer_norm, dtype=dtype,
         )
     else:
         actor = MLPActor(
             hidden=cfg.mlp_actor_hidden, action_dim=cfg.action_dim, init_log_std=cfg.init_log_std,
-            activation=act, layer_norm=cfg.layer_norm,
+            activation=act, layer_norm=cfg.layer_norm, dtype=dtype,
         )
-    critic = Critic(hidden=cfg.critic_hidden, activation=act, layer_norm=cfg.layer_norm)
+    critic = Critic(hidden=cfg.critic_hidden, activation=act, layer_norm=cfg.layer_norm, dtype=dtype)
     return actor, critic

@@ -17,7 +17,7 @@ import pytest
 from flax import struct
 
 from heracles_jax import checkpoint as ck
-from train import normalizer as N
+from heracles_jax import normalizer as N
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

@@ -20,7 +20,7 @@ import pytest
 
 from heracles_jax import checkpoint
 from heracles_jax import sampler as sampler_lib
-from train import normalizer as N
+from heracles_jax import normalizer as N
 from train import ppo
 from train.toy_env import PointMassConfig, PointMassEnv, ToyActor, ToyCritic
 
@@ -390,3 +390,64 @@ def test_two_devices_match_one_device_and_learn():
     for k, v in out["metrics_1"].items():
         np.testing.assert_allclose(out["metrics_2"][k], v, rtol=1e-4, err_msg=k)
     assert out["score_first"] < RANDOM_SCORE_MAX and out["score_last"] > SOLVED_SCORE, out
+
+
+def test_phases_compose_to_one_iteration():
+    # make bench times the iteration as two programs (rollout, update): they must compute the same thing
+    env = PointMassEnv(PointMassConfig(num_envs=CFG.num_envs))
+    init_fn, it_fn, phases = ppo.make_train_fns(env, ToyActor(), ToyCritic(), CFG, sampler_cfg=SAMPLER,
+                                                phases=True)
+    ts = init_fn(jax.random.PRNGKey(3))
+    ts_b, traj, boot = phases["rollout"](ts)
+    split, m_split = phases["update"](ts_b, traj, boot)
+    fused, m_fused = it_fn(ts)  # donates ts: used last
+    for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(jax.device_get(fused))[0],
+                            jax.tree.leaves(jax.device_get(split))):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=jax.tree_util.keystr(path))
+    np.testing.assert_allclose(m_fused["loss/value"], m_split["loss/value"], rtol=1e-5)
+    assert traj["obs"]["state"].shape[:2] == (CFG.rollout_len, CFG.num_envs)
+
+
+def test_learner_state_round_trip_into_fresh_envs(train_fns, tmp_path):
+    from heracles_jax import tree_file
+
+    init_fn, it_fn = train_fns
+    ts = init_fn(jax.random.PRNGKey(5))
+    for _ in range(2):
+        ts, _ = it_fn(ts)
+    saved = jax.device_get(ppo.learner_state(ts))
+    paths = tree_file.save_tree(tmp_path, "learner", ppo.learner_state(ts), {"ppo": CFG}, max_part_bytes=4096)
+    assert len(paths) > 2 and all(p.stat().st_size <= 4096 for p in paths[:-1])  # split into parts
+    fresh = init_fn(jax.random.PRNGKey(9))
+    learner, manifest = tree_file.load_tree(tmp_path, "learner", ppo.learner_state(fresh), config={"ppo": CFG})
+    ts2 = ppo.with_learner(fresh, learner)
+    for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(saved)[0],
+                            jax.tree.leaves(jax.device_get(ppo.learner_state(ts2)))):
+        np.testing.assert_array_equal(a, b, err_msg=jax.tree_util.keystr(path))
+    # envs are the fresh ones, the episode returns restart at 0
+    np.testing.assert_array_equal(jax.device_get(ts2.env_state.obs["state"]),
+                                  jax.device_get(fresh.env_state.obs["state"]))
+    ts2, m = it_fn(ts2)
+    assert int(ts2.iteration) == 3 and np.isfinite(float(m["loss/value"]))
+    # a config that differs is named; a damaged part is caught
+    with pytest.raises(tree_file.TreeFileError, match="ppo.clip_eps"):
+        tree_file.load_tree(tmp_path, "learner", ppo.learner_state(fresh),
+                            config={"ppo": dataclasses.replace(CFG, clip_eps=0.3)})
+    part = tmp_path / manifest["parts"][1]["file"]
+    part.write_bytes(b"x" + part.read_bytes()[1:])
+    with pytest.raises(tree_file.TreeFileError, match="damaged"):
+        tree_file.load_tree(tmp_path, "learner", ppo.learner_state(fresh))
+
+
+def test_learner_shape_mismatch_is_named(train_fns, tmp_path):
+    from heracles_jax import tree_file
+
+    init_fn, _ = train_fns
+    ts = init_fn(jax.random.PRNGKey(0))
+    learner = ppo.learner_state(ts)
+    tree_file.save_tree(tmp_path, "l", learner, {})
+    wider = dict(learner, lr_factor=jnp.ones((2,), jnp.float32))
+    with pytest.raises(tree_file.TreeFileError, match=r"lr_factor.*saved \(\) float32, current \(2,\)"):
+        tree_file.load_tree(tmp_path, "l", wider)
+    with pytest.raises(FileNotFoundError, match="no saved nothing"):
+        tree_file.load_tree(tmp_path, "nothing", learner)

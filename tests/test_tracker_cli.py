@@ -3,9 +3,12 @@
 import dataclasses
 import json
 
+import jax
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
-from heracles_jax import checkpoint
+from heracles_jax import checkpoint, runlog
 from train import tracker
 
 
@@ -34,7 +37,7 @@ def test_unknown_config_key_is_an_error():
 
 
 def test_parse_flags(tmp_path):
-    cfg, out, resume, overwrite, time_limit = tracker.parse(
+    cfg, out, resume, overwrite, time_limit, _ = tracker.parse(
         ["--preset", "smoke", "--envs", "32", "--steps", "1000", "--impl", "jax", "--out", str(tmp_path / "r"),
          "--time-limit", "90"]
     )
@@ -47,21 +50,22 @@ def test_parse_flags(tmp_path):
         tracker.parse(["--resume", str(tmp_path / "missing")])
 
 
-def test_time_limit_stops_with_a_resumable_checkpoint(tmp_path, monkeypatch):
-    # train.tracker's loop on the toy env (the TrackingEnv iteration takes a minute to compile on this CPU):
-    # a zero time limit ends the run after one iteration with a checkpoint, the deploy file and curves;
-    # --resume continues from the checkpoint, dropping CSV rows logged after it.
+def _toy_build(cfg, devices=None):
+    # train.tracker's loop on the toy env (the TrackingEnv iteration takes a minute to compile on this CPU)
     import types
 
     from train import ppo
     from train.toy_env import PointMassConfig, PointMassEnv, ToyActor, ToyCritic
 
-    def toy_build(cfg, devices=None):
-        env = PointMassEnv(PointMassConfig(num_envs=cfg.ppo.num_envs))
-        init_fn, iteration_fn = ppo.make_train_fns(env, ToyActor(), ToyCritic(), cfg.ppo, sampler_cfg=cfg.sampler)
-        return env, None, init_fn, iteration_fn, ToyActor(), types.SimpleNamespace(clip_names=("toy",))
+    env = PointMassEnv(PointMassConfig(num_envs=cfg.ppo.num_envs))
+    init_fn, iteration_fn = ppo.make_train_fns(env, ToyActor(), ToyCritic(), cfg.ppo, sampler_cfg=cfg.sampler)
+    return env, None, init_fn, iteration_fn, ToyActor(), types.SimpleNamespace(clip_names=("toy",))
 
-    monkeypatch.setattr(tracker, "build", toy_build)
+
+def test_time_limit_stops_with_a_resumable_checkpoint(tmp_path, monkeypatch):
+    # a zero time limit ends the run after one iteration with a checkpoint, the deploy file and curves;
+    # --resume continues from the checkpoint, dropping CSV rows logged after it.
+    monkeypatch.setattr(tracker, "build", _toy_build)
     cfg, out, *_ = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "50", "--out",
                                   str(tmp_path / "r")])
     tracker.train(cfg, out, quiet=True, time_limit=0.0)
@@ -77,3 +81,61 @@ def test_time_limit_stops_with_a_resumable_checkpoint(tmp_path, monkeypatch):
     rows = [r.split(",") for r in (out / "metrics.csv").read_text().splitlines()[1:]]
     assert [float(r[0]) for r in rows] == [1.0, 2.0]
     assert float(rows[1][2]) >= float(rows[0][2])  # wall time continues across the resume
+
+
+def test_continue_from_learner_state_keeps_training_continuous(tmp_path, monkeypatch):
+    # --continue: the learner state (no env state) of a finished run goes on in a new folder with fresh
+    # envs: params, optimizers, normalizer and sampler are exactly the saved ones, the curve and the
+    # iteration count go on, and the losses stay in the range of the run they continue.
+    from heracles_jax import sampler as sampler_lib
+    from heracles_jax import tree_file
+    from train import ppo
+
+    monkeypatch.setattr(tracker, "build", _toy_build)
+    src = tmp_path / "src"
+    a = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "12", "--out", str(src)])
+    cfg = dataclasses.replace(a.cfg, log_every=1)
+    src_ts = tracker.train(cfg, src, quiet=True)
+    manifest = tree_file.read_manifest(src, tracker.LEARNER)
+    assert manifest["extra"]["iteration"] == 12 and all(p["bytes"] <= tree_file.MAX_PART_BYTES
+                                                        for p in manifest["parts"])
+    saved = jax.device_get(ppo.learner_state(src_ts))
+    b = tracker.parse(["--continue", str(src), "--iterations", "20", "--out", str(tmp_path / "next")])
+    assert b.continue_from == src and b.cfg.ppo == cfg.ppo and b.cfg.iterations == 20
+    seen = {}
+    orig_load = tracker.load_learner
+
+    def spy(s, ts, conf):
+        seen["ts"] = jax.device_get(ppo.learner_state(orig_load(s, ts, conf)))
+        return orig_load(s, ts, conf)
+
+    monkeypatch.setattr(tracker, "load_learner", spy)
+    ts = tracker.train(dataclasses.replace(b.cfg, log_every=1), b.out, quiet=True, continue_from=b.continue_from)
+    assert int(ts.iteration) == 20
+    for (path, x), y in zip(jax.tree_util.tree_flatten_with_path(saved)[0], jax.tree.leaves(seen["ts"])):
+        np.testing.assert_array_equal(x, y, err_msg=jax.tree_util.keystr(path))
+    p_saved = sampler_lib.probabilities(jax.tree.map(jnp.asarray, saved["sampler"]), cfg.sampler)
+    p_loaded = sampler_lib.probabilities(jax.tree.map(jnp.asarray, seen["ts"]["sampler"]), cfg.sampler)
+    np.testing.assert_array_equal(p_saved, p_loaded)
+    rows = runlog.CsvLog(b.out / "metrics.csv", resume=True).read()
+    np.testing.assert_array_equal(rows["iteration"], np.arange(1, 21))
+    assert np.all(np.diff(rows["env_steps"]) == 16 * 24) and np.all(np.diff(rows["wall_s"]) >= 0)
+    before, after = rows["loss/value"][8:12], rows["loss/value"][12:16]
+    assert np.all(np.isfinite(after)) and after.mean() < 5 * before.mean() + 1e-3, (before, after)
+    assert (b.out / f"{tracker.LEARNER}.json").is_file() and (b.out / "policy.msgpack").is_file()
+
+
+def test_continue_refuses_another_config(tmp_path, monkeypatch):
+    from heracles_jax import tree_file
+
+    monkeypatch.setattr(tracker, "build", _toy_build)
+    src = tmp_path / "src"
+    a = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "1", "--out", str(src)])
+    tracker.train(a.cfg, src, quiet=True)
+    with pytest.raises(SystemExit):  # the preset comes from the folder; changing it is refused at parse time
+        tracker.parse(["--continue", str(src), "--preset", "gpu"])
+    with pytest.raises(SystemExit):
+        tracker.parse(["--continue", str(src), "--resume", str(src)])
+    other = dataclasses.replace(a.cfg, ppo=dataclasses.replace(a.cfg.ppo, entropy_coef=0.01), iterations=3)
+    with pytest.raises(tree_file.TreeFileError, match="ppo.entropy_coef"):
+        tracker.train(other, tmp_path / "next", quiet=True, continue_from=src)

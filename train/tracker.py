@@ -15,8 +15,9 @@ import argparse
 import dataclasses
 import json
 import pathlib
+import shutil
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -24,7 +25,7 @@ import numpy as np
 
 from envs.config import EnvConfig
 from envs.tracking import TrackingEnv
-from heracles_jax import checkpoint, networks, quant, runlog
+from heracles_jax import checkpoint, networks, quant, runlog, tree_file
 from heracles_jax import sampler as sampler_lib
 from heracles_jax.motion import load_motions
 from train import ppo
@@ -119,7 +120,7 @@ def code_usage_fn(actor, cfg: TrackerConfig):
 
     @jax.jit
     def usage(actor_params, normalizer, obs):
-        from train import normalizer as norm_lib
+        from heracles_jax import normalizer as norm_lib
 
         _, _, aux = actor.apply(actor_params, norm_lib.normalize(normalizer, obs, norm_cfg))
         u = quant.code_usage(aux["indices"], cfg.net.levels)
@@ -136,33 +137,73 @@ def export(out: pathlib.Path, ts: Any, cfg: TrackerConfig, meta) -> pathlib.Path
     return checkpoint.export_policy(out / "policy.msgpack", ts.actor_params, ts.normalizer, conf)
 
 
-def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bool = False,
-          overwrite: bool = False, time_limit: float | None = None) -> Any:
-    """Run (or resume) PPO into `out`. `time_limit` (s) stops after the first iteration that ends past it,
-    with a checkpoint and the exported policy, so that `--resume` continues from there."""
+LEARNER = "learner"  # the portable learner state: learner.json + learner.NNN.msgpack (heracles_jax.tree_file)
+CONTINUE_IGNORED = ("iterations", "checkpoint_every", "log_every")  # may change when continuing
+
+
+def save_learner(out: pathlib.Path, ts: Any, conf: dict) -> list[pathlib.Path]:
+    """The portable learner state of `ts` (no env state) beside the deploy file; each part <= 15 MiB."""
+    return tree_file.save_tree(out, LEARNER, ppo.learner_state(ts), conf,
+                               extra={"iteration": int(ts.iteration), "env_steps": ts.env_steps})
+
+
+def load_learner(src: pathlib.Path, ts: Any, conf: dict) -> Any:
+    """`ts` (fresh envs) with the learner state saved in `src`; refuses a learner of another config."""
+    learner, _ = tree_file.load_tree(src, LEARNER, ppo.learner_state(ts), config=conf,
+                                     ignore_config_keys=CONTINUE_IGNORED)
+    return ppo.with_learner(ts, learner)
+
+
+def _start_state(cfg: TrackerConfig, conf: dict, init_fn, ckpt_dir: pathlib.Path, resume: bool,
+                 continue_from: pathlib.Path | None) -> tuple[Any, int]:
+    """Fresh, exactly resumed (--resume: orbax, with env state) or continued (--continue: learner state,
+    envs restarted by reference-state initialization) TrainState, and its iteration."""
+    if continue_from is not None:
+        it0 = int(tree_file.read_manifest(continue_from, LEARNER)["extra"]["iteration"])
+        # new envs drawn with a key of their own, so a continued run does not replay the first resets
+        ts = load_learner(continue_from, init_fn(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), it0)), conf)
+        print(f"continuing the learner state of {continue_from} at iteration {int(ts.iteration)} (fresh envs)")
+        return ts, int(ts.iteration)
+    ts = init_fn(jax.random.PRNGKey(cfg.seed))
+    if resume and checkpoint.latest_step(ckpt_dir) is not None:
+        ts = checkpoint.restore(ckpt_dir, ts, config=conf, ignore_config_keys=("iterations",))
+        print(f"resumed from {ckpt_dir} at iteration {int(ts.iteration)}")
+    return ts, int(ts.iteration)
+
+
+def _prepare_out(out: pathlib.Path, resume: bool, overwrite: bool, continue_from: pathlib.Path | None) -> None:
     ckpt_dir = out / "ckpt"
     if not resume and checkpoint.latest_step(ckpt_dir) is not None:
         if not overwrite:
             raise SystemExit(f"{out} already holds a tracker run; continue it with --resume {out}, "
                              f"or pass --overwrite to start over there")
-        import shutil
-
         shutil.rmtree(ckpt_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if continue_from is not None and continue_from.resolve() != out.resolve():
+        src_csv = continue_from / "metrics.csv"
+        if src_csv.is_file():  # the curve goes on from the source run's
+            shutil.copyfile(src_csv, out / "metrics.csv")
+
+
+def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bool = False,
+          overwrite: bool = False, time_limit: float | None = None,
+          continue_from: pathlib.Path | None = None) -> Any:
+    """Run, resume (`resume`: exact, from out/ckpt) or continue (`continue_from`: a folder with a learner
+    state, e.g. checkpoints/tracker) PPO into `out`. `time_limit` (s) stops after the first iteration that
+    ends past it, with a checkpoint, the learner state and the exported policy."""
+    continue_from = None if continue_from is None else pathlib.Path(continue_from)
+    ckpt_dir = out / "ckpt"
+    _prepare_out(out, resume, overwrite, continue_from)
     conf = checkpoint.config_to_dict(cfg)
     (out / "config.json").write_text(json.dumps(conf, indent=2))
     env, params, init_fn, iteration_fn, actor, meta = build(cfg)
-    ts = init_fn(jax.random.PRNGKey(cfg.seed))
-    start = 0
-    if resume and checkpoint.latest_step(ckpt_dir) is not None:
-        ts = checkpoint.restore(ckpt_dir, ts, config=conf, ignore_config_keys=("iterations",))
-        start = int(ts.iteration)
-        print(f"resumed from {ckpt_dir} at iteration {start}")
-    log = runlog.CsvLog(out / "metrics.csv", resume=resume)
-    # rows logged after the checkpoint we resume from are dropped; wall time continues from the last kept row
-    wall0 = log.truncate("iteration", start).get("wall_s", 0.0) if resume else 0.0
+    ts, start = _start_state(cfg, conf, init_fn, ckpt_dir, resume, continue_from)
+    log = runlog.CsvLog(out / "metrics.csv", resume=resume or continue_from is not None)
+    # rows logged after the state we start from are dropped; wall time continues from the last kept row
+    wall0 = log.truncate("iteration", start).get("wall_s", 0.0) if start else 0.0
     usage = code_usage_fn(actor, cfg)
     steps_per_it = cfg.ppo.num_envs * cfg.ppo.rollout_len
+    steps0 = _logged_env_steps(log, start, steps_per_it)
     t_start, t_last, it_last = time.perf_counter(), time.perf_counter(), start
     print(f"tracker: preset={cfg.preset} policy={cfg.policy} envs={cfg.ppo.num_envs} impl={cfg.env.impl} "
           f"clips={len(meta.clip_names)} bins={env.num_bins} iterations {start}->{cfg.iterations} out={out}")
@@ -177,7 +218,8 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
             now = time.perf_counter()
             rate = (done - it_last) * steps_per_it / max(now - t_last, 1e-9)
             t_last, it_last = now, done
-            row = {"iteration": done, "env_steps": done * steps_per_it, "wall_s": wall0 + now - t_start,
+            env_steps = steps0 + (done - start) * steps_per_it
+            row = {"iteration": done, "env_steps": env_steps, "wall_s": wall0 + now - t_start,
                    "steps_per_s": rate, **{k: v for k, v in m.items() if np.ndim(v) == 0}}
             log.write(row)
             if not quiet:
@@ -185,25 +227,54 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
                          f"len {row.get('episode/length', float('nan')):.1f} "
                          f"reward {row.get('reward/mean_step', float('nan')):.3f}")
                 rest = (cfg.iterations - done) * steps_per_it
-                print(runlog.progress_line(done * steps_per_it, cfg.iterations * steps_per_it, rate,
-                                           now - t_start, extra) + ("" if rest else " done"), flush=True)
+                print(runlog.progress_line((done - start) * steps_per_it, (cfg.iterations - start) * steps_per_it,
+                                           rate, now - t_start, extra) + ("" if rest else " done"), flush=True)
         if done % cfg.checkpoint_every == 0 or done == cfg.iterations or out_of_time:
             if checkpoint.latest_step(ckpt_dir) != done:
                 checkpoint.save(ckpt_dir, done, ts, conf)
+            save_learner(out, ts, conf)
             export(out, ts, cfg, meta)
         if out_of_time:
-            print(f"time limit {time_limit:.0f} s reached at iteration {done}: checkpoint written; continue with "
-                  f"--resume {out}", flush=True)
+            print(f"time limit {time_limit:.0f} s reached at iteration {done}: checkpoint and learner state "
+                  f"written; continue with --resume {out} (same machine) or --continue {out}", flush=True)
             break
     runlog.plot_curves(out / "metrics.csv", out / "curves.png", "env_steps", CURVES,
                        f"tracker {cfg.preset}/{cfg.policy}")
     return ts
 
 
-def parse(argv: list[str] | None = None) -> tuple[TrackerConfig, pathlib.Path, bool, bool, float | None]:
+def _logged_env_steps(log: runlog.CsvLog, start: int, steps_per_it: int) -> int:
+    """Env steps done before `start`: the last kept row's count (runs continued with another batch size
+    keep an exact total), else start · steps_per_it."""
+    rows = log.read() if start else {}
+    if "env_steps" in rows and len(rows["env_steps"]) and rows["iteration"][-1] == start:
+        return int(rows["env_steps"][-1])
+    return start * steps_per_it
+
+
+class Args(NamedTuple):
+    cfg: TrackerConfig
+    out: pathlib.Path
+    resume: bool
+    overwrite: bool
+    time_limit: float | None
+    continue_from: pathlib.Path | None = None
+
+
+def _config_of_run(p: argparse.ArgumentParser, flag: str, folder: pathlib.Path) -> TrackerConfig:
+    path = folder / "config.json"
+    if not path.exists():
+        p.error(f"{flag} {folder}: no config.json there")
+    try:
+        return config_from_dict(json.loads(path.read_text()))
+    except (ValueError, TypeError) as e:
+        p.error(f"{flag} {folder}: {path} is not a tracker config ({e})")
+
+
+def parse(argv: list[str] | None = None) -> Args:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", default="smoke", choices=["smoke", "gpu", "paper"])
-    p.add_argument("--policy", default="ifsq", choices=["ifsq", "mlp"])
+    p.add_argument("--preset", default=None, choices=["smoke", "gpu", "paper"], help="default smoke")
+    p.add_argument("--policy", default=None, choices=["ifsq", "mlp"], help="default ifsq")
     p.add_argument("--motions", nargs="*", default=None, help="motion files/folders or a library cache")
     p.add_argument("--envs", type=int, default=None)
     p.add_argument("--iterations", type=int, default=None, help="PPO iterations (each envs × 24 env steps)")
@@ -213,21 +284,30 @@ def parse(argv: list[str] | None = None) -> tuple[TrackerConfig, pathlib.Path, b
     p.add_argument("--checkpoint-every", type=int, default=None)
     p.add_argument("--out", default="runs/tracker")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR (its config.json)")
+    p.add_argument("--continue", dest="cont", default=None, metavar="DIR",
+                   help="continue the learner state in DIR (e.g. checkpoints/tracker: params, optimizers, "
+                        "normalizer, sampler, RNG, iteration; fresh envs) into --out, with DIR's config")
     p.add_argument("--overwrite", action="store_true", help="start over in an --out that holds a run")
     p.add_argument("--time-limit", type=float, default=None, metavar="S",
                    help="stop (with a checkpoint) after the first iteration that ends S seconds into the run")
     a = p.parse_args(argv)
     if a.time_limit is not None and a.time_limit < 0:
         p.error(f"--time-limit must be >= 0 seconds, got {a.time_limit}")
-    if a.resume:
-        out = pathlib.Path(a.resume)
-        path = out / "config.json"
-        if not path.exists():
-            p.error(f"--resume {out}: no config.json there")
-        cfg = config_from_dict(json.loads(path.read_text()))
+    if a.resume and a.cont:
+        p.error("--resume and --continue exclude each other (exact resume vs. learner state with fresh envs)")
+    src = a.resume or a.cont
+    if src:
+        given = [f"--{k}" for k in ("preset", "policy", "motions", "envs", "seed") if getattr(a, k) is not None]
+        if given:
+            p.error(f"{'--resume' if a.resume else '--continue'} takes its config from {src}/config.json; "
+                    f"{', '.join(given)} cannot change it")
+        cfg = _config_of_run(p, "--resume" if a.resume else "--continue", pathlib.Path(src))
+        out = pathlib.Path(a.resume) if a.resume else pathlib.Path(a.out)
+        if a.impl:  # physics backend only: same learner, same observations
+            cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, impl=a.impl))
     else:
         out = pathlib.Path(a.out)
-        cfg = TrackerConfig.preset_config(a.preset, a.policy)
+        cfg = TrackerConfig.preset_config(a.preset or "smoke", a.policy or "ifsq")
         if a.motions:
             cfg = dataclasses.replace(cfg, motions=tuple(str(pathlib.Path(m).absolute()) for m in a.motions))
         if a.envs:
@@ -236,17 +316,19 @@ def parse(argv: list[str] | None = None) -> tuple[TrackerConfig, pathlib.Path, b
             cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, impl=a.impl))
         if a.seed is not None:
             cfg = dataclasses.replace(cfg, seed=a.seed)
-        if a.checkpoint_every:
-            cfg = dataclasses.replace(cfg, checkpoint_every=a.checkpoint_every)
+    if a.checkpoint_every:
+        cfg = dataclasses.replace(cfg, checkpoint_every=a.checkpoint_every)
     if a.iterations is not None or a.steps is not None:
         n = a.iterations if a.iterations is not None else -(-a.steps // (cfg.ppo.num_envs * cfg.ppo.rollout_len))
         cfg = dataclasses.replace(cfg, iterations=n)
-    return cfg, out, a.resume is not None, a.overwrite, a.time_limit
+    return Args(cfg, out, a.resume is not None, a.overwrite, a.time_limit,
+                pathlib.Path(a.cont) if a.cont else None)
 
 
 def main(argv: list[str] | None = None) -> None:
-    cfg, out, resume, overwrite, time_limit = parse(argv)
-    train(cfg, out, resume=resume, overwrite=overwrite, time_limit=time_limit)
+    a = parse(argv)
+    train(a.cfg, a.out, resume=a.resume, overwrite=a.overwrite, time_limit=a.time_limit,
+          continue_from=a.continue_from)
 
 
 if __name__ == "__main__":
