@@ -1,19 +1,82 @@
-"""Run logging outside jit: scalar CSV, PNG curves and a progress line with rate and ETA."""
+"""Run logging outside jit: scalar CSV (+ TensorBoard event files), PNG curves and a progress line.
+
+Every CSV row is also written to TensorBoard (tensorboardX) in the CSV's folder, one tag per CSV column,
+same names, at the row's `step` / `iteration` value: `tensorboard --logdir runs` shows each run folder as
+one run. Resuming (`CsvLog(..., resume=True).truncate(key, upto)`) cannot shorten an event file, so the
+resumed process starts a new one whose first record is a SessionLog START at the first step after the kept
+rows (tensorboardX `purge_step`); TensorBoard (purge_orphaned_data, its default) then discards the old
+file's steps from there on, so each step shows once, as in the CSV. Raw readers that ignore SessionLog
+records see both copies of those steps, the resumed run's last.
+"""
 
 from __future__ import annotations
 
 import csv
 import math
 import pathlib
+import time
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+STEP_KEYS = ("step", "iteration")  # the first of these in a row is its TensorBoard step (else a row count)
+
+
+class TensorBoardLog:
+    """Scalars as TensorBoard events (tensorboardX's record format) in `logdir`, written synchronously.
+
+    The file `events.out.tfevents.<time>.<host>.<ns>.<name>` is opened at the first write; a fresh
+    (non-resume) log deletes its own old files. `purge_step`: the new file starts with a SessionLog START
+    there (see the module docstring). tensorboardX's SummaryWriter is not used: it writes from a queue in a
+    daemon thread, so its flush() does not wait and rows can be lost when a run is killed."""
+
+    def __init__(self, logdir: str | pathlib.Path, name: str = "metrics", resume: bool = False,
+                 purge_step: int | None = None):
+        self.logdir, self.name, self.purge_step = pathlib.Path(logdir), name, purge_step
+        self._writer = None
+        self._rows = 0
+        if not resume:
+            for old in self.logdir.glob(f"events.out.tfevents.*.{name}"):
+                old.unlink()
+
+    def _open(self):
+        from tensorboardX.event_file_writer import EventsWriter
+        from tensorboardX.proto.event_pb2 import Event, SessionLog
+
+        self.logdir.mkdir(parents=True, exist_ok=True)
+        # nanoseconds in the name: files of one second stay distinct and sort in creation order
+        w = EventsWriter(str(self.logdir / "events"), f".{time.time_ns() % 10**9:09d}.{self.name}")
+        if self.purge_step is not None:
+            w.write_event(Event(wall_time=time.time(), step=self.purge_step,
+                                session_log=SessionLog(status=SessionLog.START)))
+        return w
+
+    def write(self, row: Mapping[str, float], step: int | None = None) -> None:
+        """One scalar per key at `step` (default: the row's STEP_KEYS value, else the number of rows so far)."""
+        from tensorboardX.proto.event_pb2 import Event
+        from tensorboardX.summary import scalar
+
+        if step is None:
+            step = next((int(row[k]) for k in STEP_KEYS if k in row and math.isfinite(row[k])), self._rows)
+        if self._writer is None:
+            self._writer = self._open()
+        now = time.time()
+        for k, v in row.items():
+            self._writer.write_event(Event(wall_time=now, step=step, summary=scalar(k, float(v))))
+        self._writer.flush()
+        self._rows += 1
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
 
 class CsvLog:
-    """Append-only CSV of scalars; the header is fixed by the first row (later new keys are ignored)."""
+    """Append-only CSV of scalars; the header is fixed by the first row (later new keys are ignored).
+    With `tensorboard` (default) every row also goes to a TensorBoardLog in the CSV's folder."""
 
-    def __init__(self, path: str | pathlib.Path, resume: bool = False):
+    def __init__(self, path: str | pathlib.Path, resume: bool = False, tensorboard: bool = True):
         self.path = pathlib.Path(path)
         self.keys: list[str] | None = None
         if resume and self.path.exists():
@@ -21,17 +84,21 @@ class CsvLog:
                 self.keys = next(csv.reader(f), None)
         elif self.path.exists():
             self.path.unlink()
+        self.tb = TensorBoardLog(self.path.parent, self.path.stem, resume) if tensorboard else None
 
     def write(self, row: Mapping[str, float]) -> None:
         scalars = {k: float(np.asarray(v)) for k, v in row.items() if np.ndim(v) == 0}
         new = self.keys is None
         if new:
             self.keys = list(scalars)
+        values = [scalars.get(k, math.nan) for k in self.keys]
         with self.path.open("a", newline="") as f:
             w = csv.writer(f)
             if new:
                 w.writerow(self.keys)
-            w.writerow([scalars.get(k, math.nan) for k in self.keys])
+            w.writerow(values)
+        if self.tb is not None:
+            self.tb.write(dict(zip(self.keys, values)))
 
     def truncate(self, key: str, upto: float) -> dict[str, float]:
         """Drop the rows whose `key` is above `upto` (logged after the checkpoint a run resumes from) and
@@ -49,7 +116,12 @@ class CsvLog:
         with tmp.open("w", newline="") as f:
             csv.writer(f).writerows([head, *body])
         tmp.replace(self.path)
-        return {k: float(v) for k, v in zip(head, body[-1])} if body else {}
+        last = {k: float(v) for k, v in zip(head, body[-1])} if body else {}
+        if self.tb is not None:  # the resumed event file hides the dropped steps (module docstring)
+            step = next((k for k in STEP_KEYS if k in head), None)
+            self.tb.close()
+            self.tb.purge_step = int(last.get(step, -1)) + 1 if step is not None else None
+        return last
 
     def read(self) -> dict[str, np.ndarray]:
         with self.path.open() as f:

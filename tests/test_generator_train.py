@@ -60,6 +60,15 @@ def test_run_outputs_and_exact_resume(trained):
         np.testing.assert_array_equal(x, y)
     rows_b = list(csv.DictReader((b / "curves.csv").open()))
     assert [r["train_loss"] for r in rows_b] == [r["train_loss"] for r in rows]
+    # TensorBoard beside curves.csv: same names; the resumed run's file hides the copied step-1000 values
+    from tensorboard.backend.event_processing import event_accumulator as tb_ea
+
+    acc = tb_ea.EventAccumulator(str(b), size_guidance={tb_ea.SCALARS: 0})
+    acc.Reload()
+    assert set(acc.Tags()["scalars"]) == set(rows_b[0])
+    assert [(e.step, f"{e.value:.6g}") for e in acc.Scalars("train_loss")] == \
+        [(int(r["step"]), f"{float(r['train_loss']):.6g}") for r in rows_b]
+    assert len(list(b.glob("events.out.tfevents.*.curves"))) == 2
 
     # the deploy file holds the trained parameters, statistics and config
     params, stats, cfg = load_generator(a)

@@ -6,7 +6,8 @@
     python -m train.generator --resume runs/gen_smoke --steps 400   # continue (same config, more steps)
 
 Writes into --out: config.json (resolved config), checkpoints/<step>/ (orbax: params, AdamW state,
-normalization stats, RNG key, step), curves.csv + curves.png (train / validation loss), and
+normalization stats, RNG key, step), curves.csv + curves.png (train / validation loss; the same scalars as
+TensorBoard events.out.tfevents.*.curves), and
 generator.msgpack (params + stats + config for deployment, see heracles_jax.generator.io).
 A resumed run restores the full state and retraces the uninterrupted run exactly (batches and noise are
 drawn from fold_in(key, step)).
@@ -29,7 +30,7 @@ import jax
 import numpy as np
 
 from heracles_jax import checkpoint as ckpt
-from heracles_jax import cli
+from heracles_jax import cli, runlog
 from heracles_jax.generator import dataset as ds
 from heracles_jax.generator import flow
 from heracles_jax.generator.config import PRESETS, GeneratorConfig
@@ -181,6 +182,8 @@ def run(cfg: GeneratorConfig, motion: ds.MotionArrays, out: str | os.PathLike, r
     (out / "config.json").write_text(cfg.to_json())
     step0 = int(state.step)
     rows = _read_rows(out / "curves.csv", step0) if resume else []
+    # TensorBoard beside curves.csv, same column names; a resumed run hides the steps after its checkpoint
+    tb = runlog.TensorBoardLog(out, "curves", resume=resume, purge_step=step0 + 1 if resume else None)
     n_params = param_count(cfg)
     ev_val = flow.make_eval_loss(cfg, val.size, cfg.train.val_batches) if val is not None else None
     end = n_total if stop_at is None else min(n_total, stop_at)
@@ -212,6 +215,7 @@ def run(cfg: GeneratorConfig, motion: ds.MotionArrays, out: str | os.PathLike, r
                          lr=f"{float(metrics['lr']):.4g}",
                          samples_per_s=f"{n * cfg.train.batch_size / dt:.1f}",
                          elapsed_s=f"{time.time() - t_start:.1f}"))
+        tb.write({k: float(v) for k, v in rows[-1].items() if v != ""}, step=step)
         if bar is not None:
             bar.update(n)
             bar.set_postfix(loss=f"{train_loss:.4f}", val=f"{val_loss:.4f}",
@@ -224,6 +228,7 @@ def run(cfg: GeneratorConfig, motion: ds.MotionArrays, out: str | os.PathLike, r
             last_ckpt = step
     if bar is not None:
         bar.close()
+    tb.close()
     _write_rows(out / "curves.csv", rows)
     if rows:
         title = f"generator {cfg.name} ({cfg.state_dim}-D, {n_params / 1e6:.2f} M)"
