@@ -52,6 +52,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-inpaint", action="store_true", help="ablation: no first-token inpainting")
     p.add_argument("--no-noisy-state", action="store_true", help="ablation: no start-state noise (Eq. 20)")
     p.add_argument("--no-kin-weighting", action="store_true", help="ablation: uniform loss weights (Eq. 21)")
+    p.add_argument("--cond-time", action="store_true",
+                   help="extension (issue #12): the time to the target, log(l / H), joins the condition")
+    p.add_argument("--max-segment-s", type=float, default=None,
+                   help="longest segment l_max in seconds (Eq. 19; preset 2.0; 0.2 = H: target always at H)")
     p.add_argument("--epochs", type=float, default=None, help="training length in epochs (overrides preset)")
     p.add_argument("--steps", type=int, default=None, help="training length in steps (overrides epochs)")
     p.add_argument("--batch-size", type=int, default=None)
@@ -79,7 +83,11 @@ def resolve_config(args: argparse.Namespace) -> GeneratorConfig:
             t = dataclasses.replace(t, epochs=args.epochs, steps=0)
         return cfg.replace(train=t)
     cfg = GeneratorConfig.preset(args.preset, args.state_dim)
-    d, t, s = cfg.data, cfg.train, cfg.sampler
+    d, t, s, mdl = cfg.data, cfg.train, cfg.sampler, cfg.model
+    if args.cond_time:
+        mdl = dataclasses.replace(mdl, cond_time=True)
+    if args.max_segment_s is not None:
+        d = dataclasses.replace(d, max_segment_s=args.max_segment_s)
     if args.no_noisy_state:
         d = dataclasses.replace(d, noisy_state=False)
     if args.no_kin_weighting:
@@ -102,7 +110,7 @@ def resolve_config(args: argparse.Namespace) -> GeneratorConfig:
         t = dataclasses.replace(t, ckpt_every=args.ckpt_every)
     if args.log_every is not None:
         t = dataclasses.replace(t, log_every=args.log_every)
-    return cfg.replace(data=d, train=t, sampler=s)
+    return cfg.replace(model=mdl, data=d, train=t, sampler=s)
 
 
 def load_motions(sources: Sequence[str] | None, fps: float) -> ds.MotionArrays:

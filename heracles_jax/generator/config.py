@@ -30,6 +30,13 @@ class ModelConfig:
     mlp_ratio: float = 2.0
     time_freq_dim: int = 256  # sinusoidal timestep features before the timestep MLP
     time_scale: float = 1000.0  # t in [0, 1] is multiplied by this before the sinusoidal embedding
+    # Extension (issue #12 (a)), not in the paper: append the time to the target, log(l / H), to the
+    # condition, c = [p~, m, log(l / H)]. Training pairs a start with the reference l in [H, l_max] frames
+    # later (log-uniform), so without it one (p, m) stands for many l and the model averages over them
+    # (the plan covers only part of the way to an m that is H frames away). At inference l is the
+    # lookahead used to pick the target frame (flow.replan's `lookahead`, default H). Off (False) in
+    # configs saved before the flag existed, so old checkpoints load and behave as before.
+    cond_time: bool = False
 
     def __post_init__(self) -> None:
         if self.width <= 0 or self.depth <= 0 or self.heads <= 0:
@@ -111,15 +118,22 @@ class TrainConfig:
 class SamplerConfig:
     """Inference (Eq. 8-10): directional warm start at t_start, `steps` Euler steps to 0, first-token
     inpainting. Ablations: `warm_start=False` starts from pure Gaussian noise at t = 1; `inpaint=False`
-    leaves the first token free. `noise_scale` multiplies the Gaussian draws (0: deterministic)."""
+    leaves the first token free. `noise_scale` multiplies the Gaussian draws (0: deterministic: x starts at
+    (1 - t_start) * prior, the inpainted token at (1 - t) * r0, so the key is ignored).
+    `fixed_noise` (plan-to-plan consistency, issue #12 (e)): the closed loop draws one noise sample per
+    episode (the key of the episode seed, not folded with the step), so consecutive replans share eps;
+    the default (False) draws fresh noise at every replan, as in the paper."""
 
     steps: int = 5
     t_start: float = 0.9
     warm_start: bool = True
     inpaint: bool = True
     noise_scale: float = 1.0
+    fixed_noise: bool = False
 
     def __post_init__(self) -> None:
+        if self.noise_scale < 0:
+            raise ValueError(f"SamplerConfig.noise_scale must be >= 0; got {self.noise_scale}")
         if self.steps <= 0:
             raise ValueError(f"SamplerConfig.steps must be positive; got {self.steps}")
         if not 0.0 < self.t_start <= 1.0:
@@ -161,8 +175,8 @@ class GeneratorConfig:
 
     @property
     def cond_dim(self) -> int:
-        """Condition c = [p~_t, m_t]: two state vectors."""
-        return 2 * self.state_dim
+        """Condition c = [p~_t, m_t] (two state vectors), plus log(l / H) with `model.cond_time`."""
+        return 2 * self.state_dim + int(self.model.cond_time)
 
     def replace(self, **kw: Any) -> GeneratorConfig:
         return dataclasses.replace(self, **kw)

@@ -11,7 +11,8 @@ Batches (device, jit): the start state is perturbed (Eq. 20: joints, root positi
 orientation by a small body-frame rotation; the reference stays clean), every pose is expressed in the
 canonical frame of the PERTURBED start (state.py), the residual target is r_k = s_k - p~ with r_0 := 0
 (keyframe 0 is the perturbed start itself, which is what inpainting pins at inference), and the
-condition is c = [p~, m]. Everything is normalized with per-channel statistics: condition channels (2D,),
+condition is c = [p~, m] (+ log(l / H) with `model.cond_time`, see `time_feature`). Everything is
+normalized with per-channel statistics: condition channels (2D,),
 residual channels per keyframe and dimension (K, D). Standard deviations are floored (`min_std_cond`,
 `min_std_res`) so that channels nearly constant in the corpus do not amplify out-of-distribution states;
 constant channels (start x, y; the zero residual of keyframe 0) stay exactly 0 in normalized units.
@@ -177,12 +178,14 @@ def build_tuples(m: MotionArrays, clips: Sequence[int], cfg: GeneratorConfig,
 
 @struct.dataclass
 class GeneratorData:
-    """Device-side training tuples (leading axis N): world poses and kinematic weights (N, K, D)."""
+    """Device-side training tuples (leading axis N): world poses, kinematic weights (N, K, D) and the
+    segment length l in frames (N,) (the time to the target, read with `model.cond_time`)."""
 
     start: st.RobotState
     keys: st.RobotState
     end: st.RobotState
     weights: jax.Array
+    seg_len: jax.Array
 
     @property
     def size(self) -> int:
@@ -210,7 +213,23 @@ def _canonical_keys(start: st.RobotState, keys: st.RobotState, state_dim: int) -
 
 def to_device(tuples: dict[str, np.ndarray], weights: np.ndarray) -> GeneratorData:
     return GeneratorData(start=_state_of(tuples, "start"), keys=_state_of(tuples, "key"),
-                         end=_state_of(tuples, "end"), weights=jnp.asarray(weights, dtype=jnp.float32))
+                         end=_state_of(tuples, "end"), weights=jnp.asarray(weights, dtype=jnp.float32),
+                         seg_len=jnp.asarray(tuples["seg_len"], dtype=jnp.float32))
+
+
+def time_feature(seg_len: Any, cfg: GeneratorConfig) -> jax.Array:
+    """The condition's time-to-target channel (`model.cond_time`): log(l / H), l in frames (clamped to
+    >= 1 frame). 0 at l = H (the replanning default), log(l_max / H) at the longest training segment."""
+    ell = jnp.maximum(jnp.asarray(seg_len, jnp.float32), 1.0)
+    return jnp.log(ell / cfg.horizon_frames)
+
+
+def condition(p: jax.Array, m: jax.Array, seg_len: Any, cfg: GeneratorConfig) -> jax.Array:
+    """Raw condition (..., C): [p, m], plus `time_feature(seg_len)` when cfg.model.cond_time."""
+    parts = [p, m]
+    if cfg.model.cond_time:
+        parts.append(jnp.broadcast_to(time_feature(seg_len, cfg), p.shape[:-1])[..., None])
+    return jnp.concatenate(parts, axis=-1)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -255,14 +274,14 @@ def perturb_start(s: st.RobotState, key: jax.Array, cfg: GeneratorConfig) -> st.
 
 
 def make_pairs(batch: GeneratorData, key: jax.Array, cfg: GeneratorConfig) -> tuple[jax.Array, jax.Array]:
-    """Raw (un-normalized) condition (B, 2D) and residual target (B, K, D) of a batch of tuples."""
+    """Raw (un-normalized) condition (B, C) and residual target (B, K, D) of a batch of tuples."""
     p_raw = perturb_start(batch.start, key, cfg)
     origin, heading = st.canonical_frame(p_raw.root_pos, p_raw.root_quat)
     p = st.encode(p_raw, origin, heading, cfg.state_dim)
     keys = st.encode(batch.keys, origin[:, None], heading[:, None], cfg.state_dim)
     m = st.encode(batch.end, origin, heading, cfg.state_dim)
     res = (keys - p[:, None]).at[:, 0].set(0.0)
-    return jnp.concatenate([p, m], axis=-1), res
+    return condition(p, m, batch.seg_len, cfg), res
 
 
 _pairs_jit = jax.jit(make_pairs, static_argnames=("cfg",))

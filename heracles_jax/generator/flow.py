@@ -21,7 +21,7 @@ from flax import struct
 from heracles_jax import rotations as rot
 from heracles_jax.generator import state as st
 from heracles_jax.generator.config import DataConfig, GeneratorConfig, SamplerConfig, TrainConfig
-from heracles_jax.generator.dataset import GeneratorData, NormStats, make_batch
+from heracles_jax.generator.dataset import GeneratorData, NormStats, condition, make_batch
 from heracles_jax.generator.densify import Keyframes, RefFrames, densify, sign_continuous
 from heracles_jax.generator.transformer import init_params, make_model
 
@@ -217,8 +217,9 @@ class Plan:
 
 
 def _plan_one(params: Any, stats: NormStats, robot_state: st.RobotState, ref_frame: Any, key: jax.Array,
-              cfg: GeneratorConfig) -> Plan:
+              cfg: GeneratorConfig, lookahead: Any = None) -> Plan:
     d, k = cfg.state_dim, cfg.num_keyframes
+    ell = cfg.horizon_frames if lookahead is None else lookahead
     origin, heading = st.canonical_frame(robot_state.root_pos, robot_state.root_quat)
     p = st.encode(robot_state, origin, heading, d)
     ref = st.RobotState(root_pos=ref_frame.root_pos, root_quat=ref_frame.root_quat,
@@ -227,7 +228,7 @@ def _plan_one(params: Any, stats: NormStats, robot_state: st.RobotState, ref_fra
     frac = jnp.arange(k, dtype=p.dtype) / (k - 1)
     prior = stats.norm_res(frac[:, None] * (m - p)[None])  # Eq. 9, normalized
     r0 = stats.norm_res(jnp.zeros((k, d), p.dtype))[0]
-    cond = stats.norm_cond(jnp.concatenate([p, m]))
+    cond = stats.norm_cond(condition(p, m, ell, cfg))
     x0 = sample(_velocity(cfg, params), cond[None], prior[None], r0, key, cfg.sampler)[0]
     s = p[None] + stats.denorm_res(x0)
     kw = st.decode(s, origin, heading, d)
@@ -248,18 +249,26 @@ def _inference_cfg(cfg: GeneratorConfig) -> GeneratorConfig:
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
-def _replan_jit(params, stats, robot_state, ref_frame, key, cfg):
-    return _plan_one(params, stats, robot_state, ref_frame, key, cfg)
+def _replan_jit(params, stats, robot_state, ref_frame, key, lookahead, cfg):
+    return _plan_one(params, stats, robot_state, ref_frame, key, cfg, lookahead)
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
-def _replan_batch_jit(params, stats, robot_state, ref_frame, key, cfg):
-    fn = functools.partial(_plan_one, cfg=cfg)
-    return jax.vmap(fn, in_axes=(None, None, 0, 0, 0))(params, stats, robot_state, ref_frame, key)
+def _replan_batch_jit(params, stats, robot_state, ref_frame, key, lookahead, cfg):
+    def fn(p, s, rs, ref, k, ell):
+        return _plan_one(p, s, rs, ref, k, cfg, ell)
+
+    return jax.vmap(fn, in_axes=(None, None, 0, 0, 0, 0))(params, stats, robot_state, ref_frame, key,
+                                                          lookahead)
+
+
+def _lookahead(cfg: GeneratorConfig, lookahead: Any, shape: tuple[int, ...] = ()) -> jax.Array:
+    ell = cfg.horizon_frames if lookahead is None else lookahead
+    return jnp.broadcast_to(jnp.asarray(ell, jnp.float32), shape)
 
 
 def replan(params: Any, stats: NormStats, cfg: GeneratorConfig, robot_state: st.RobotState,
-           ref_frame: Any, key: jax.Array) -> Plan:
+           ref_frame: Any, key: jax.Array, lookahead: Any = None) -> Plan:
     """One replanning step from the raw robot state to the tracker's dense reference buffer (jitted).
 
     robot_state: RobotState (root_pos (3,), root_quat (4,) wxyz, joint_pos (29,)), world frame.
@@ -267,21 +276,34 @@ def replan(params: Any, stats: NormStats, cfg: GeneratorConfig, robot_state: st.
       RobotState fields, unbatched; the 35-D model also reads root_linvel_b). Training pairs the start
       state with the reference l >= H frames later, so pass the reference at t + horizon_s for
       near-identity tracking when the robot is on the reference.
+    lookahead: frames from now to ref_frame (default horizon_frames); read only by a model with
+      `model.cond_time` (the time-to-target channel of its condition), ignored otherwise.
     Returns Plan(frames=RefFrames with horizon_frames + 1 frames at 1/fps from the current state (frame 0
       = the current state), keyframes=Keyframes (K,)). With the 35-D model, root positions come from the
       reference (its world velocity, reaching ref_frame.root_pos at the end of the horizon).
     Inside your own jit/vmap, call `plan_one(params, stats, robot_state, ref_frame, key, cfg)` instead.
     """
-    return _replan_jit(params, stats, robot_state, ref_frame, key, cfg=_inference_cfg(cfg))
+    return _replan_jit(params, stats, robot_state, ref_frame, key, _lookahead(cfg, lookahead),
+                       cfg=_inference_cfg(cfg))
 
 
 def replan_batch(params: Any, stats: NormStats, cfg: GeneratorConfig, robot_state: st.RobotState,
-                 ref_frame: Any, key: jax.Array) -> Plan:
-    """`replan` vmapped over a leading batch axis of robot_state, ref_frame and key (B, 2) (jitted)."""
-    return _replan_batch_jit(params, stats, robot_state, ref_frame, key, cfg=_inference_cfg(cfg))
+                 ref_frame: Any, key: jax.Array, lookahead: Any = None) -> Plan:
+    """`replan` vmapped over a leading batch axis of robot_state, ref_frame, key (B, 2) and lookahead
+    (scalar or (B,)) (jitted)."""
+    ell = _lookahead(cfg, lookahead, key.shape[:1])
+    return _replan_batch_jit(params, stats, robot_state, ref_frame, key, ell, cfg=_inference_cfg(cfg))
 
 
 def plan_one(params: Any, stats: NormStats, robot_state: st.RobotState, ref_frame: Any, key: jax.Array,
-             cfg: GeneratorConfig) -> Plan:
-    """The un-jitted replan (traceable: use inside an MJX env step under jit / vmap)."""
-    return _plan_one(params, stats, robot_state, ref_frame, key, cfg)
+             cfg: GeneratorConfig, lookahead: Any = None) -> Plan:
+    """The un-jitted replan (traceable: use inside an MJX env step under jit / vmap). `lookahead`: frames
+    to ref_frame (default horizon_frames; read only with `model.cond_time`)."""
+    return _plan_one(params, stats, robot_state, ref_frame, key, cfg, lookahead)
+
+
+def episode_key(seed: Any, t: Any, scfg: SamplerConfig) -> jax.Array:
+    """The sampling key of the replan at step t of an episode with `seed`: fold_in(PRNGKey(seed), t), or
+    PRNGKey(seed) at every step with `fixed_noise` (one noise sample per episode)."""
+    key = jax.random.PRNGKey(seed)
+    return key if scfg.fixed_noise else jax.random.fold_in(key, t)
