@@ -21,7 +21,7 @@ lint: $(STAMP)
 	$(PY) -m ruff check .
 
 bench: $(STAMP)
-	$(PY) -m heracles_jax.bench $(ARGS)
+	$(PY) -m train.bench $(ARGS)
 
 # Pass extra flags with ARGS, e.g. make train-tracker ARGS="--preset gpu --motions data_cache/train_real.npz"
 train-tracker: $(STAMP)

@@ -1,9 +1,6 @@
-"""`make bench`: throughput of raw MJX physics, the tracking env, PPO training and the generator.
-
-Prints one JSON line per configuration. Ratios are always against raw `mjx.step` on the same model,
-batch and impl, measured in the same process. Examples:
-  python -m heracles_jax.bench                                   # CPU defaults (small batch)
-  python -m heracles_jax.bench --envs 4096 16384 --impl jax warp --what raw env train
+"""Raw MJX physics throughput (and the generator's lines) for `make bench`, whose entry point is
+`train.bench` (it adds the env and PPO training, which live above the library). One JSON line each:
+  python -m heracles_jax.bench --envs 4096 16384 --impl jax warp        # raw mjx.step only
 """
 
 from __future__ import annotations
@@ -74,48 +71,30 @@ def bench_raw(num_envs: int, impl: str, steps: int, dr: bool, seed: int = 0) -> 
                 physics_steps_per_s=4 * rate, compile_s=first - best)
 
 
+def bench_generator(device: str, batch: int) -> None:
+    """Print the generator's replan and training throughput lines (presets by device)."""
+    from heracles_jax.generator import bench as gbench
+
+    presets = ("small", "paper") if device == "cpu" else ("small", "gpu", "paper")
+    rep = gbench.bench_replan(presets, batch_size=batch)
+    for name in presets:
+        print(json.dumps({"what": "generator_replan", "preset": name, **rep[name], "batch": batch,
+                          "device": device}), flush=True)
+    for name in presets[:2]:
+        print(json.dumps({"what": "generator_train", **gbench.bench_train(name), "device": device}), flush=True)
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", type=int, nargs="+", default=[64])
     p.add_argument("--impl", nargs="+", default=["jax"], choices=sim.IMPLS)
     p.add_argument("--steps", type=int, default=10, help="control steps per timed call")
-    p.add_argument("--what", nargs="+", default=["raw", "env"], choices=["raw", "env", "train", "generator"])
-    p.add_argument("--dr", action="store_true", help="randomize friction and CoM in the raw benchmark")
-    p.add_argument("--generator-batch", type=int, default=256, help="batch of the batched-replan benchmark")
+    p.add_argument("--dr", action="store_true", help="randomize friction and CoM")
     a = p.parse_args(argv)
     device = jax.devices()[0].device_kind
     for impl in a.impl:
         for n in a.envs:
-            raw = None
-            if "raw" in a.what or "env" in a.what or "train" in a.what:
-                raw = bench_raw(n, impl, a.steps, a.dr)
-                print(json.dumps({**raw, "device": device}), flush=True)
-            if "env" in a.what:
-                try:
-                    from envs.bench import bench_env
-                except ImportError:
-                    continue
-                r = bench_env(n, impl, a.steps)
-                r["ratio_to_raw"] = r["control_steps_per_s"] / raw["control_steps_per_s"]
-                print(json.dumps({**r, "device": device}), flush=True)
-            if "train" in a.what:
-                try:
-                    from train.bench import bench_train
-                except ImportError:
-                    continue
-                r = bench_train(n, impl)
-                r["ratio_to_raw"] = r["env_steps_per_s"] / raw["control_steps_per_s"]
-                print(json.dumps({**r, "device": device}), flush=True)
-    if "generator" in a.what:
-        from heracles_jax.generator import bench as gbench
-
-        presets = ("small", "paper") if device == "cpu" else ("small", "gpu", "paper")
-        rep = gbench.bench_replan(presets, batch_size=a.generator_batch)
-        for name in presets:
-            print(json.dumps({"what": "generator_replan", "preset": name, **rep[name], "batch": a.generator_batch,
-                              "device": device}), flush=True)
-        for name in presets[:2]:
-            print(json.dumps({"what": "generator_train", **gbench.bench_train(name), "device": device}), flush=True)
+            print(json.dumps({**bench_raw(n, impl, a.steps, a.dr), "device": device}), flush=True)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ import hashlib
 import json
 import os
 import pathlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import flax.serialization
@@ -107,8 +107,11 @@ def _check_leaves(target_like: Any, restored: Any, where: str) -> None:
 
 
 def load_tree(directory: str | os.PathLike, name: str, target_like: Any, config: Any = None,
-              ignore_config_keys: Sequence[str] = ()) -> tuple[Any, dict]:
-    """(tree shaped like `target_like` with numpy leaves, manifest). See the module docstring."""
+              ignore_config_keys: Sequence[str] = (), comparable: Callable[[dict], dict] | None = None
+              ) -> tuple[Any, dict]:
+    """(tree shaped like `target_like` with numpy leaves, manifest). See the module docstring.
+    `comparable` maps both JSON configs (saved, current) before they are compared, e.g. to drop nested
+    entries that may differ."""
     directory = pathlib.Path(directory)
     manifest = read_manifest(directory, name)
     where = str(directory / f"{name}.json")
@@ -118,6 +121,8 @@ def load_tree(directory: str | os.PathLike, name: str, target_like: Any, config:
         for k in ignore_config_keys:
             saved.pop(k, None)
             cur.pop(k, None)
+        if comparable is not None:
+            saved, cur = comparable(saved), comparable(cur)
         diffs = checkpoint.config_diff(saved, cur)
         if diffs:
             raise TreeFileError(f"config of {where} differs from the current run's: {', '.join(diffs[:8])}")

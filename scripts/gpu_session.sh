@@ -1,10 +1,17 @@
 #!/usr/bin/env bash
-# One device call (see README "GPU"): runs the STAGES in order within BUDGET seconds and returns ONE file,
-# $OUT/results.tar.gz. Long-lived runs live in $HJ (/tmp/hj) so that the next call on the same warm machine
-# resumes them (`--resume`); a fresh machine starts them over.
-#   STAGES  any of: bench-warp bench-jax tracker generator          (default: bench-warp tracker)
-#   ENVS    benchmark batch sizes (default "4096 16384");  IMPL  tracker impl (default warp)
-#   ITERS   tracker iterations target (default 3000);  GEN_STEPS / GEN_BATCH  generator schedule
+# One device call (see README "Running on a GPU machine"): runs the STAGES in order within BUDGET seconds.
+# Returns $OUT/results.tar.gz (logs, bench JSON, curves, deploy files) and, beside it, the tracker's portable
+# learner state (learner.json + learner.NNN.msgpack, each <= 15 MiB) so that it can be committed and
+# continued anywhere with `python -m train.tracker --continue DIR`. Runs live in $HJ (/tmp/hj): the next
+# call on the same warm machine resumes them exactly (`--resume`); a fresh machine continues the learner
+# state in $CONTINUE (default checkpoints/tracker).
+#   STAGES     any of: bench-warp bench-jax bench-train tracker generator gen-bg fidelity   (default: tracker)
+#   ENVS       benchmark batch sizes (default "4096 16384");  IMPL  tracker impl (default warp)
+#   ITERS      tracker iterations target (default 100000: the time limit ends the run)
+#   DTYPE      tracker matmul dtype when it starts from $CONTINUE (default float32)
+#   GEN_ARGS   arguments of `train.generator` for the generator / gen-bg stages (an --out under $HJ)
+#   GEN_LIMIT  seconds for gen-bg (runs beside the tracker on the same GPU, with its own memory share)
+#   FID_ARGS   arguments of `eval.plan_fidelity` for the fidelity stage
 set -u
 T0=$(date +%s); BUDGET=${BUDGET:-560}; HJ=${HJ:-/tmp/hj}
 left() { echo $(( BUDGET - ($(date +%s) - T0) )); }
@@ -12,42 +19,55 @@ mkdir -p "$HJ" "$OUT/res"
 R="$OUT/res"
 source scripts/device_setup.sh > "$R/setup.log" 2>&1 || { cat "$R/setup.log"; exit 1; }
 cat "$R/setup.log"
+GEN_PID=""
 pack() {
-  for run in tracker generator; do
-    [ -d "$HJ/$run" ] || continue
-    mkdir -p "$R/$run"
-    (cd "$HJ/$run" && cp -r $(ls | grep -v '^ckpt$\|^checkpoints$') "$R/$run/")
-    du -sh "$HJ/$run"/ckpt* "$HJ/$run"/checkpoints* 2>/dev/null > "$R/$run/checkpoint_sizes.txt"
-    ls "$HJ/$run"/ckpt "$HJ/$run"/checkpoints 2>/dev/null >> "$R/$run/checkpoint_sizes.txt"
+  [ -n "$GEN_PID" ] && { wait "$GEN_PID"; echo "gen-bg rc=$?"; tail -n 3 "$R/gen-bg.log"; }
+  for run in "$HJ"/tracker "$HJ"/gen*; do
+    [ -d "$run" ] || continue
+    name=$(basename "$run"); mkdir -p "$R/$name"
+    (cd "$run" && cp -r $(ls | grep -v '^ckpt$\|^checkpoints$\|^learner\.') "$R/$name/" 2>/dev/null)
+    du -sh "$run"/ckpt* "$run"/checkpoints* 2>/dev/null > "$R/$name/checkpoint_sizes.txt"
   done
+  [ -f "$HJ/tracker/learner.json" ] && cp "$HJ"/tracker/learner.* "$OUT/"
   nvidia-smi > "$R/nvidia-smi.txt" 2>&1
   tar czf "$OUT/results.tar.gz" -C "$R" . && rm -rf "$R"
+  ls -la "$OUT"
 }
 trap pack EXIT
-for stage in ${STAGES:-bench-warp tracker}; do
+for stage in ${STAGES:-tracker}; do
   echo "== $stage ($(left) s left)"
   case $stage in
     bench-warp|bench-jax)
       impl=${stage#bench-}
-      timeout $(( $(left) - 30 )) python3 -m heracles_jax.bench --envs ${ENVS:-4096 16384} --impl "$impl" \
+      timeout $(( $(left) - 30 )) python3 -m train.bench --envs ${ENVS:-4096 16384} --impl "$impl" \
         --what raw env --steps 20 > "$R/bench-$impl.log" 2>&1
       grep '^{' "$R/bench-$impl.log" | tee -a "$R/bench.jsonl" ;;
+    bench-train)
+      # raw + env + the training phase split (float32), then the fused iteration in bfloat16
+      timeout $(( $(left) - 30 )) python3 -m train.bench --envs 16384 --impl "${IMPL:-warp}" --what raw env train \
+        --steps 20 --dtype float32 --motions data_cache/train_real.npz > "$R/bench-train.log" 2>&1
+      timeout $(( $(left) - 30 )) python3 -m train.bench --envs 16384 --impl "${IMPL:-warp}" --what train \
+        --no-phases --dtype bfloat16 --motions data_cache/train_real.npz >> "$R/bench-train.log" 2>&1
+      grep '^{' "$R/bench-train.log" | tee -a "$R/bench.jsonl" ;;
     tracker)
       if [ -f "$HJ/tracker/config.json" ]; then args=(--resume "$HJ/tracker")
-      else args=(--preset gpu --motions data_cache/train_real.npz --iterations "${ITERS:-3000}" \
-                 --impl "${IMPL:-warp}" --out "$HJ/tracker"); fi
+      else args=(--continue "${CONTINUE:-checkpoints/tracker}" --out "$HJ/tracker" --impl "${IMPL:-warp}"
+                 --dtype "${DTYPE:-float32}"); fi
       tl=$(( $(left) - ${RESERVE:-45} ))
-      timeout $(( tl + 40 )) python3 -m train.tracker "${args[@]}" --time-limit "$tl" >> "$R/train.log" 2>&1
-      echo "tracker rc=$?"; grep -v '^\s*$' "$R/train.log" | tail -4 ;;
+      XLA_PYTHON_CLIENT_MEM_FRACTION=${TRACKER_MEM:-0.75} timeout $(( tl + 40 )) python3 -m train.tracker \
+        "${args[@]}" --iterations "${ITERS:-100000}" --time-limit "$tl" >> "$R/train.log" 2>&1
+      echo "tracker rc=$?"; grep -v '^\s*$' "$R/train.log" | tail -n 4 ;;
     generator)
-      timeout 150 python3 -m heracles_jax.generator.bench --presets small paper --batch-size 16384 \
-        --train-preset small > "$R/generator_bench.json" 2> "$R/generator_bench.err"
-      tail -c 600 "$R/generator_bench.json"
-      if [ -f "$HJ/generator/config.json" ]; then gargs=(--resume "$HJ/generator")
-      else gargs=(--preset small --motions data_cache/train_real.npz --steps "${GEN_STEPS:-20000}" \
-                  --batch-size "${GEN_BATCH:-512}" --ckpt-every 5000 --log-every 500 --out "$HJ/generator"); fi
-      timeout $(( $(left) - 20 )) python3 -m train.generator "${gargs[@]}" --no-progress > "$R/generator.log" 2>&1
-      echo "generator rc=$?"; tail -3 "$R/generator.log" ;;
+      timeout $(( $(left) - 20 )) python3 -m train.generator ${GEN_ARGS:?set GEN_ARGS} --no-progress \
+        > "$R/generator.log" 2>&1
+      echo "generator rc=$?"; tail -n 3 "$R/generator.log" ;;
+    gen-bg)
+      XLA_PYTHON_CLIENT_MEM_FRACTION=${GEN_MEM:-0.15} timeout "${GEN_LIMIT:-300}" bash -c \
+        "$GEN_CMDS" > "$R/gen-bg.log" 2>&1 &
+      GEN_PID=$!; echo "gen-bg started (pid $GEN_PID)" ;;
+    fidelity)
+      timeout $(( $(left) - 20 )) python3 -m eval.plan_fidelity ${FID_ARGS:?set FID_ARGS} > "$R/fidelity.log" 2>&1
+      echo "fidelity rc=$?"; tail -n 5 "$R/fidelity.log" ;;
     *) echo "unknown stage $stage" ;;
   esac
 done

@@ -1,30 +1,142 @@
-"""Training throughput for `make bench`: env steps/s of full PPO iterations (rollout + update)."""
+"""`make bench`: throughput of raw MJX physics, the tracking env, PPO training (with its phase split) and
+the generator, one JSON line per configuration. Ratios are to raw `mjx.step` on the same model, batch and
+impl, measured in the same process; the training line also gives its ratio to the env alone.
+
+  python -m train.bench                                               # CPU defaults (small batch)
+  python -m train.bench --envs 16384 --impl warp --what raw env train  # the GPU table
+  python -m train.bench --envs 16384 --impl warp --what train --dtype float32 bfloat16
+
+Training phases (`phase_s`, seconds per iteration, each a separately jitted program timed to completion):
+rollout (rollout_len env steps with policy and value inference), advantages (GAE, advantage and observation
+normalization), sgd (the rest of the update: num_epochs × num_minibatches steps, normalizer and sampler
+updates, metrics; = update − advantages), logging (the host copy of the metrics and the iFSQ code
+statistics, as `train.tracker` does every log_every iterations, per iteration at log_every = 10). The
+fused iteration that training runs is timed on its own (`iteration_s`); env_steps_per_s comes from it.
+"""
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import json
+import sys
 import time
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import jax
 
+from heracles_jax import bench as raw_bench
+from heracles_jax import cli
 from train import tracker
 
 
-def bench_train(num_envs: int, impl: str, iterations: int = 3, preset: str = "gpu", motions=()) -> dict:
-    cfg = tracker.TrackerConfig.preset_config(preset)
-    cfg = dataclasses.replace(cfg, motions=tuple(motions), ppo=dataclasses.replace(cfg.ppo, num_envs=num_envs),
-                              env=dataclasses.replace(cfg.env, impl=impl))
-    _, _, init_fn, iteration_fn, _, _ = tracker.build(cfg)
-    ts = init_fn(jax.random.PRNGKey(0))
+def _best(fn: Callable[[], Any], repeats: int) -> float:
+    """Best wall time of `repeats` calls of fn (each blocked to completion); the first call compiles."""
+    jax.block_until_ready(fn())
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def train_config(num_envs: int, impl: str, preset: str, dtype: str, motions: Sequence[str] = ()
+                 ) -> tracker.TrackerConfig:
+    cfg = tracker.TrackerConfig.preset_config(preset, "ifsq")
+    return dataclasses.replace(
+        cfg, motions=tuple(motions), ppo=dataclasses.replace(cfg.ppo, num_envs=num_envs),
+        env=dataclasses.replace(cfg.env, impl=impl), net=dataclasses.replace(cfg.net, dtype=dtype))
+
+
+def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "float32", iterations: int = 5,
+                motions: Sequence[str] = (), log_every: int = 10, phases: bool = True) -> dict:
+    """Env steps/s of the fused PPO iteration and the seconds of each phase (module docstring)."""
+    cfg = train_config(num_envs, impl, preset, dtype, motions)
+    env, _, init_fn, iteration_fn, actor, _, *phase_fns = tracker.build(cfg, phases=phases)
+    usage = tracker.code_usage_fn(actor, cfg)
+    state = {"ts": init_fn(jax.random.PRNGKey(0))}
+
+    def fused():
+        state["ts"], m = iteration_fn(state["ts"])
+        return m
+
     t0 = time.perf_counter()
-    ts, m = iteration_fn(ts)
-    jax.block_until_ready(m)
-    first = time.perf_counter() - t0
+    jax.block_until_ready(fused())
+    compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     for _ in range(iterations):
-        ts, m = iteration_fn(ts)
+        m = fused()
     jax.block_until_ready(m)
-    dt = (time.perf_counter() - t0) / iterations
-    steps = num_envs * cfg.ppo.rollout_len
-    return dict(what="train", impl=impl, envs=num_envs, preset=preset, env_steps_per_s=steps / dt,
-                iterations_per_s=1.0 / dt, compile_s=first - dt)
+    iteration_s = (time.perf_counter() - t0) / iterations
+    ts = state["ts"]
+    phase_s = _phase_seconds(phase_fns[0], ts, m, usage, log_every) if phases else {}
+    steps = cfg.ppo.num_envs * cfg.ppo.rollout_len
+    return dict(what="train", impl=impl, envs=num_envs, preset=preset, dtype=dtype,
+                rollout_len=cfg.ppo.rollout_len, epochs=cfg.ppo.num_epochs, minibatches=cfg.ppo.num_minibatches,
+                env_steps_per_s=steps / iteration_s, iteration_s=iteration_s, compile_s=compile_s,
+                phase_s=phase_s, phase_fraction={k: v / sum(phase_s.values()) for k, v in phase_s.items()},
+                nonfinite=float(m["env/nonfinite"]))
+
+
+def _phase_seconds(phases: dict, ts: Any, m: dict, usage: Callable | None, log_every: int) -> dict[str, float]:
+    """Seconds per iteration of rollout, advantages, the rest of the update, and host logging."""
+    ts_b, traj, boot = phases["rollout"](ts)
+    roll_s = _best(lambda: phases["rollout"](ts), 2)
+    adv_s = _best(lambda: phases["advantages"](ts_b, traj, boot), 2)
+    upd_s = _best(lambda: phases["update"](ts_b, traj, boot), 2)
+
+    def host_log():
+        out = jax.device_get(m)
+        if usage is not None:
+            out.update(jax.device_get(usage(ts.actor_params, ts.normalizer, ts.env_state.obs)))
+        return out
+
+    return {"rollout": roll_s, "advantages": adv_s, "sgd": upd_s - adv_s, "logging": _best(host_log, 2) / log_every}
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--envs", type=int, nargs="+", default=[64])
+    p.add_argument("--impl", nargs="+", default=["jax"], choices=["jax", "warp"])
+    p.add_argument("--steps", type=int, default=10, help="control steps per timed raw/env call")
+    p.add_argument("--what", nargs="+", default=["raw", "env"], choices=["raw", "env", "train", "generator"])
+    p.add_argument("--dr", action="store_true", help="randomize friction and CoM in the raw benchmark")
+    p.add_argument("--preset", default=None, choices=["smoke", "gpu", "paper"],
+                   help="tracker preset of the training line (default: gpu, smoke on the CPU)")
+    p.add_argument("--dtype", nargs="+", default=["float32"], choices=["float32", "bfloat16"],
+                   help="matmul dtype(s) of the training line")
+    p.add_argument("--iterations", type=int, default=5, help="timed PPO iterations")
+    p.add_argument("--no-phases", action="store_true", help="time the fused iteration only (3 fewer compiles)")
+    p.add_argument("--motions", nargs="*", default=(), help="motion cache of the training line (default synthetic)")
+    p.add_argument("--generator-batch", type=int, default=256, help="batch of the batched-replan benchmark")
+    a = p.parse_args(argv)
+    device = jax.devices()[0].device_kind
+    preset = a.preset or ("smoke" if device == "cpu" else "gpu")
+    for impl in a.impl:
+        for n in a.envs:
+            raw, env_rate = None, None
+            if "raw" in a.what or "env" in a.what:
+                raw = raw_bench.bench_raw(n, impl, a.steps, a.dr)
+                print(json.dumps({**raw, "device": device}), flush=True)
+            if "env" in a.what:
+                from envs.bench import bench_env
+
+                r = bench_env(n, impl, a.steps)
+                env_rate = r["control_steps_per_s"]
+                r["ratio_to_raw"] = env_rate / raw["control_steps_per_s"]
+                print(json.dumps({**r, "device": device}), flush=True)
+            for dtype in a.dtype if "train" in a.what else ():
+                r = bench_train(n, impl, preset, dtype, a.iterations, a.motions, phases=not a.no_phases)
+                if raw is not None:
+                    r["ratio_to_raw"] = r["env_steps_per_s"] / raw["control_steps_per_s"]
+                if env_rate is not None:
+                    r["ratio_to_env"] = r["env_steps_per_s"] / env_rate
+                print(json.dumps({**r, "device": device}), flush=True)
+    if "generator" in a.what:
+        raw_bench.bench_generator(device, a.generator_batch)
+
+
+if __name__ == "__main__":
+    sys.exit(cli.run(main))

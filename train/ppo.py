@@ -81,7 +81,7 @@ from train.ppo_math import (  # noqa: F401  (re-exported: the public PPO API liv
     gaussian_log_prob,
     ppo_losses,
 )
-from train.ppo_phases import AXIS, Parts, TrainState, iteration, rollout
+from train.ppo_phases import AXIS, Parts, TrainState, advantages, iteration, rollout
 from train.ppo_phases import after_rollout as _after_rollout
 
 # ----------------------------------------------------------------------------------------------------
@@ -249,7 +249,8 @@ def make_train_fns(
     env.bin_clip; `devices` defaults to jax.local_devices(). See the module docstring for the algorithm.
     phases=True also returns the iteration split into separately jitted phases for profiling (`make bench`):
     {'rollout': ts -> (ts, traj, bootstrap), 'update': (ts, traj, bootstrap) -> (ts, metrics)}; the two
-    compose to exactly one iteration (same keys, same result), without donation.
+    compose to exactly one iteration (same keys, same result), without donation. 'advantages' (same
+    inputs as 'update' -> the flat SGD samples) is the GAE part of 'update' alone.
     """
     sampler_cfg = sampler_lib.SamplerConfig() if sampler_cfg is None else sampler_cfg
     mesh = make_mesh(devices)
@@ -303,6 +304,10 @@ def _phase_fns(p: Parts, specs: TrainState, shard: Callable, env_params: Any) ->
         return _after_rollout(p, ts_after, ts_after.env_state, ts_after.episode_return, traj, bootstrap,
                               k_sgd, key)
 
+    def adv(ts_after: TrainState, traj: dict, bootstrap: jax.Array):
+        return advantages(p, ts_after.normalizer, traj, bootstrap)[0]
+
     roll_j = jax.jit(shard(roll, (specs, P()), (specs, traj_spec, boot_spec)))
     update_j = jax.jit(shard(update, (specs, traj_spec, boot_spec), (specs, P())))
-    return {"rollout": lambda ts: roll_j(ts, env_params), "update": update_j}
+    adv_j = jax.jit(shard(adv, (specs, traj_spec, boot_spec), P(AXIS)))
+    return {"rollout": lambda ts: roll_j(ts, env_params), "update": update_j, "advantages": adv_j}

@@ -99,17 +99,18 @@ def make_aux_loss(cfg: TrackerConfig):
     return lambda aux, obs: networks.recon_loss(aux["recon"], obs["ref_window"])
 
 
-def build(cfg: TrackerConfig, devices=None):
-    """(env, env_params, init_fn, iteration_fn, actor, meta) for a config."""
+def build(cfg: TrackerConfig, devices=None, phases: bool = False):
+    """(env, env_params, init_fn, iteration_fn, actor, meta) for a config; phases=True appends the
+    phase-split functions of ppo.make_train_fns (for `make bench`)."""
     lib, meta = load_motions(list(cfg.motions) if cfg.motions else None)
     env = TrackingEnv(cfg.env, num_envs=cfg.ppo.num_envs)
     params = env.make_params(lib)
     actor, critic = networks.make_tracker_networks(cfg.net)
-    init_fn, iteration_fn = ppo.make_train_fns(
+    fns = ppo.make_train_fns(
         env, actor, critic, cfg.ppo, aux_loss_fn=make_aux_loss(cfg), sampler_cfg=cfg.sampler,
-        bin_clip=lib.bin_clip, devices=devices, env_params=params,
+        bin_clip=lib.bin_clip, devices=devices, env_params=params, phases=phases,
     )
-    return env, params, init_fn, iteration_fn, actor, meta
+    return (env, params, *fns[:2], actor, meta) + tuple(fns[2:])
 
 
 def code_usage_fn(actor, cfg: TrackerConfig):
@@ -138,7 +139,8 @@ def export(out: pathlib.Path, ts: Any, cfg: TrackerConfig, meta) -> pathlib.Path
 
 
 LEARNER = "learner"  # the portable learner state: learner.json + learner.NNN.msgpack (heracles_jax.tree_file)
-CONTINUE_IGNORED = ("iterations", "checkpoint_every", "log_every")  # may change when continuing
+CONTINUE_IGNORED = ("iterations", "checkpoint_every", "log_every")  # may change when continuing (and
+# ppo.num_envs / env.impl, compared below through the learner tree and the rest of the config)
 
 
 def save_learner(out: pathlib.Path, ts: Any, conf: dict) -> list[pathlib.Path]:
@@ -147,10 +149,20 @@ def save_learner(out: pathlib.Path, ts: Any, conf: dict) -> list[pathlib.Path]:
                                extra={"iteration": int(ts.iteration), "env_steps": ts.env_steps})
 
 
+def _without_batch_and_impl(conf: dict) -> dict:
+    """A continued run may change the env count, the physics backend and the matmul dtype: none of them
+    shapes the learner."""
+    conf = json.loads(json.dumps(conf))
+    conf.get("ppo", {}).pop("num_envs", None)
+    conf.get("env", {}).pop("impl", None)
+    conf.get("net", {}).pop("dtype", None)
+    return conf
+
+
 def load_learner(src: pathlib.Path, ts: Any, conf: dict) -> Any:
     """`ts` (fresh envs) with the learner state saved in `src`; refuses a learner of another config."""
     learner, _ = tree_file.load_tree(src, LEARNER, ppo.learner_state(ts), config=conf,
-                                     ignore_config_keys=CONTINUE_IGNORED)
+                                     ignore_config_keys=CONTINUE_IGNORED, comparable=_without_batch_and_impl)
     return ppo.with_learner(ts, learner)
 
 
@@ -158,6 +170,8 @@ def _start_state(cfg: TrackerConfig, conf: dict, init_fn, ckpt_dir: pathlib.Path
                  continue_from: pathlib.Path | None) -> tuple[Any, int]:
     """Fresh, exactly resumed (--resume: orbax, with env state) or continued (--continue: learner state,
     envs restarted by reference-state initialization) TrainState, and its iteration."""
+    if continue_from is not None and not (continue_from / f"{LEARNER}.json").is_file():
+        return _warm_start_from_policy(cfg, init_fn, continue_from)
     if continue_from is not None:
         it0 = int(tree_file.read_manifest(continue_from, LEARNER)["extra"]["iteration"])
         # new envs drawn with a key of their own, so a continued run does not replay the first resets
@@ -169,6 +183,26 @@ def _start_state(cfg: TrackerConfig, conf: dict, init_fn, ckpt_dir: pathlib.Path
         ts = checkpoint.restore(ckpt_dir, ts, config=conf, ignore_config_keys=("iterations",))
         print(f"resumed from {ckpt_dir} at iteration {int(ts.iteration)}")
     return ts, int(ts.iteration)
+
+
+def _warm_start_from_policy(cfg: TrackerConfig, init_fn, src: pathlib.Path) -> tuple[Any, int]:
+    """A run that shipped only its deploy file (no learner state): actor params and normalizer from
+    src/policy.msgpack; critic, optimizers and sampler start fresh (the critic relearns its values while
+    the KL-adaptive lr keeps the policy steps small). The iteration count goes on from src/metrics.csv."""
+    path = src / "policy.msgpack"
+    if not path.is_file():
+        raise SystemExit(f"--continue {src}: neither {LEARNER}.json nor policy.msgpack there")
+    params, normalizer, _ = checkpoint.load_policy(path)
+    rows = runlog.CsvLog(src / "metrics.csv", resume=True).read() if (src / "metrics.csv").is_file() else {}
+    it0 = int(rows["iteration"][-1]) if len(rows.get("iteration", ())) else 0
+    ts = init_fn(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), it0))
+    learner = dict(ppo.learner_state(ts), actor_params=params, normalizer=normalizer,
+                   iteration=np.asarray(it0, np.int32))
+    learner["actor_opt_state"] = jax.device_get(ts.actor_opt_state)
+    ts = ppo.with_learner(ts, jax.device_get(learner))
+    print(f"continuing {path} at iteration {it0}: actor and normalizer loaded, no learner state there, so the "
+          f"critic, both optimizers and the sampler start fresh", flush=True)
+    return ts, it0
 
 
 def _prepare_out(out: pathlib.Path, resume: bool, overwrite: bool, continue_from: pathlib.Path | None) -> None:
@@ -281,6 +315,8 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--steps", type=int, default=None, help="env steps instead of --iterations")
     p.add_argument("--impl", choices=["jax", "warp"], default=None)
     p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--dtype", choices=["float32", "bfloat16"], default=None,
+                   help="matmul dtype of the networks (params stay float32; also with --continue)")
     p.add_argument("--checkpoint-every", type=int, default=None)
     p.add_argument("--out", default="runs/tracker")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR (its config.json)")
@@ -297,7 +333,8 @@ def parse(argv: list[str] | None = None) -> Args:
         p.error("--resume and --continue exclude each other (exact resume vs. learner state with fresh envs)")
     src = a.resume or a.cont
     if src:
-        given = [f"--{k}" for k in ("preset", "policy", "motions", "envs", "seed") if getattr(a, k) is not None]
+        fixed = ("preset", "policy", "motions", "seed") + (("envs", "dtype") if a.resume else ())
+        given = [f"--{k}" for k in fixed if getattr(a, k) is not None]
         if given:
             p.error(f"{'--resume' if a.resume else '--continue'} takes its config from {src}/config.json; "
                     f"{', '.join(given)} cannot change it")
@@ -305,6 +342,10 @@ def parse(argv: list[str] | None = None) -> Args:
         out = pathlib.Path(a.resume) if a.resume else pathlib.Path(a.out)
         if a.impl:  # physics backend only: same learner, same observations
             cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, impl=a.impl))
+        if a.cont and a.envs:  # the learner state has no per-env leaf
+            cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_envs=a.envs))
+        if a.cont and a.dtype:  # arithmetic only: same parameters
+            cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, dtype=a.dtype))
     else:
         out = pathlib.Path(a.out)
         cfg = TrackerConfig.preset_config(a.preset or "smoke", a.policy or "ifsq")
@@ -316,6 +357,8 @@ def parse(argv: list[str] | None = None) -> Args:
             cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, impl=a.impl))
         if a.seed is not None:
             cfg = dataclasses.replace(cfg, seed=a.seed)
+        if a.dtype:
+            cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, dtype=a.dtype))
     if a.checkpoint_every:
         cfg = dataclasses.replace(cfg, checkpoint_every=a.checkpoint_every)
     if a.iterations is not None or a.steps is not None:
