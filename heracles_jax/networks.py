@@ -46,6 +46,7 @@ class MLP(nn.Module):
     kernel_init: Callable[..., Any] = nn.initializers.lecun_normal()
     final_kernel_init: Callable[..., Any] | None = None
     dtype: Any = jnp.float32  # compute dtype (params stay float32; the output is float32)
+    precision: Any = None  # matmul precision (None: the backend default, TF32 on recent GPUs)
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -55,7 +56,7 @@ class MLP(nn.Module):
             init = self.kernel_init
             if last and self.final_kernel_init is not None:
                 init = self.final_kernel_init
-            x = nn.Dense(width, kernel_init=init, dtype=self.dtype, name=f"dense_{i}")(x)
+            x = nn.Dense(width, kernel_init=init, dtype=self.dtype, precision=self.precision, name=f"dense_{i}")(x)
             if not last or self.activate_final:
                 if self.layer_norm:
                     x = nn.LayerNorm(dtype=self.dtype, name=f"ln_{i}")(x)
@@ -104,12 +105,17 @@ class IFSQPolicy(nn.Module):
     activation: Callable[[jax.Array], jax.Array] = nn.elu
     layer_norm: bool = False
     dtype: Any = jnp.float32  # matmul dtype; the quantizer, outputs and params stay float32
+    # The encoder feeds a rounding: matmul rounding that depends on the batch layout (TF32, bf16) flips
+    # codes between the rollout's and the update's forward pass. "highest" computes it in full float32.
+    encoder_precision: str = "highest"
 
     def setup(self) -> None:
         check_levels(self.levels)
+        exact = self.encoder_precision == "highest"
         self.encoder = MLP(
             tuple(self.encoder_hidden) + (self.latent_dim,), activation=self.activation,
-            layer_norm=self.layer_norm, dtype=self.dtype,
+            layer_norm=self.layer_norm, dtype=jnp.float32 if exact else self.dtype,
+            precision=jax.lax.Precision.HIGHEST if exact else None,
         )
         self.recon_decoder = _ReconDecoder(self.recon_hidden, activation=self.activation,
                                            layer_norm=self.layer_norm, dtype=self.dtype)
@@ -217,8 +223,12 @@ class TrackerNetConfig:
     activation: str = "elu"
     layer_norm: bool = False
     dtype: str = "float32"  # matmul dtype: "float32" (TF32 on the GPU) or "bfloat16"; params stay float32
+    encoder_precision: str = "highest"  # iFSQ encoder matmuls: "highest" (full float32) or "default"
 
     def __post_init__(self) -> None:
+        if self.encoder_precision not in ("highest", "default"):
+            raise ValueError(f"TrackerNetConfig.encoder_precision must be 'highest' or 'default'; "
+                             f"got {self.encoder_precision!r}")
         if self.dtype not in COMPUTE_DTYPES:
             raise ValueError(f"TrackerNetConfig.dtype must be one of {sorted(COMPUTE_DTYPES)}; got {self.dtype!r}")
         if self.policy not in ("ifsq", "mlp"):
@@ -269,6 +279,7 @@ def make_tracker_networks(cfg: TrackerNetConfig) -> tuple[nn.Module, nn.Module]:
             encoder_hidden=cfg.encoder_hidden, latent_dim=cfg.latent_dim, levels=cfg.levels,
             recon_hidden=cfg.recon_hidden, action_hidden=cfg.action_hidden, action_dim=cfg.action_dim,
             init_log_std=cfg.init_log_std, activation=act, layer_norm=cfg.layer_norm, dtype=dtype,
+            encoder_precision=cfg.encoder_precision,
         )
     else:
         actor = MLPActor(

@@ -235,3 +235,25 @@ def test_mlp_layer_norm_and_final_activation():
     m2 = MLP((16, 3), activation=jax.nn.relu, activate_final=True)
     y = jax.jit(lambda k, x: m2.apply(m2.init(k, x), x))(jax.random.PRNGKey(1), x)
     assert y.shape == (5, 3) and float(jnp.min(y)) >= 0.0
+
+
+def test_bf16_matmuls_keep_float32_params_outputs_and_exact_encoder():
+    # dtype="bfloat16" computes the heads in bf16; params, outputs and (encoder_precision="highest") the
+    # encoder that feeds the iFSQ rounding stay float32, so the codes equal the float32 network's.
+    cfg32 = TrackerNetConfig.smoke("ifsq")
+    cfg16 = dataclasses.replace(cfg32, dtype="bfloat16")
+    a32, c32 = make_tracker_networks(cfg32)
+    a16, c16 = make_tracker_networks(cfg16)
+    obs = _obs(jax.random.PRNGKey(1))
+    pa, pc = a32.init(jax.random.PRNGKey(0), obs), c32.init(jax.random.PRNGKey(0), obs)
+    assert all(x.dtype == jnp.float32 for x in jax.tree.leaves(a16.init(jax.random.PRNGKey(0), obs)))
+    m32, _, aux32 = a32.apply(pa, obs)
+    m16, _, aux16 = a16.apply(pa, obs)
+    assert m16.dtype == jnp.float32 and c16.apply(pc, obs).dtype == jnp.float32
+    np.testing.assert_array_equal(aux16["indices"], aux32["indices"])
+    np.testing.assert_allclose(m16, m32, atol=0.02 * float(jnp.abs(m32).max()) + 1e-3)
+    assert not np.array_equal(np.asarray(m16), np.asarray(m32))  # the heads really ran in bf16
+    with pytest.raises(ValueError, match="dtype"):
+        TrackerNetConfig(dtype="float16")
+    with pytest.raises(ValueError, match="encoder_precision"):
+        TrackerNetConfig(encoder_precision="low")

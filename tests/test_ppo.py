@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from heracles_jax import checkpoint
-from heracles_jax import sampler as sampler_lib
 from heracles_jax import normalizer as N
+from heracles_jax import sampler as sampler_lib
 from train import ppo
 from train.toy_env import PointMassConfig, PointMassEnv, ToyActor, ToyCritic
 
@@ -247,6 +247,10 @@ def test_ppo_solves_toy_task(trained):
             "sampler/entropy")
     for k in keys:
         assert np.isfinite(h[k]), k
+    # before the first SGD step the update's forward pass reproduces the rollout's policy exactly
+    kl_first = [float(x["kl/first_minibatch"]) for x in hist]
+    assert max(abs(k) for k in kl_first) < 1e-6, kl_first[:5]
+    assert all(float(x["clip_fraction/first_minibatch"]) == 0.0 for x in hist)
     assert h["sampler/hardest_bins"].shape == (SAMPLER.top_k,)
     # the sampler learned the difficulty ordering (far starts = high bins are harder) from the episodes
     diff = np.asarray(ts.sampler.difficulty)

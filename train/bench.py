@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import pathlib
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -42,21 +43,28 @@ def _best(fn: Callable[[], Any], repeats: int) -> float:
     return best
 
 
-def train_config(num_envs: int, impl: str, preset: str, dtype: str, motions: Sequence[str] = ()
-                 ) -> tracker.TrackerConfig:
+def train_config(num_envs: int, impl: str, preset: str, dtype: str, motions: Sequence[str] = (),
+                 encoder_precision: str = "highest") -> tracker.TrackerConfig:
     cfg = tracker.TrackerConfig.preset_config(preset, "ifsq")
-    return dataclasses.replace(
-        cfg, motions=tuple(motions), ppo=dataclasses.replace(cfg.ppo, num_envs=num_envs),
-        env=dataclasses.replace(cfg.env, impl=impl), net=dataclasses.replace(cfg.net, dtype=dtype))
+    net = dataclasses.replace(cfg.net, dtype=dtype, encoder_precision=encoder_precision)
+    return dataclasses.replace(cfg, motions=tuple(motions), ppo=dataclasses.replace(cfg.ppo, num_envs=num_envs),
+                               env=dataclasses.replace(cfg.env, impl=impl), net=net)
 
 
 def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "float32", iterations: int = 5,
-                motions: Sequence[str] = (), log_every: int = 10, phases: bool = True) -> dict:
-    """Env steps/s of the fused PPO iteration and the seconds of each phase (module docstring)."""
-    cfg = train_config(num_envs, impl, preset, dtype, motions)
+                motions: Sequence[str] = (), log_every: int = 10, phases: bool = True,
+                encoder_precision: str = "highest", init_policy: str | None = None) -> dict:
+    """Env steps/s of the fused PPO iteration and the seconds of each phase (module docstring).
+    `init_policy` (a run folder with policy.msgpack) starts from a trained actor, where the first-minibatch
+    KL (rollout vs update forward pass of the same params) is worth reading."""
+    cfg = train_config(num_envs, impl, preset, dtype, motions, encoder_precision)
     env, _, init_fn, iteration_fn, actor, _, *phase_fns = tracker.build(cfg, phases=phases)
     usage = tracker.code_usage_fn(actor, cfg)
-    state = {"ts": init_fn(jax.random.PRNGKey(0))}
+    if init_policy:
+        ts0, _ = tracker._warm_start_from_policy(cfg, init_fn, pathlib.Path(init_policy))
+    else:
+        ts0 = init_fn(jax.random.PRNGKey(0))
+    state = {"ts": ts0}
 
     def fused():
         state["ts"], m = iteration_fn(state["ts"])
@@ -74,6 +82,9 @@ def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "flo
     phase_s = _phase_seconds(phase_fns[0], ts, m, usage, log_every) if phases else {}
     steps = cfg.ppo.num_envs * cfg.ppo.rollout_len
     return dict(what="train", impl=impl, envs=num_envs, preset=preset, dtype=dtype,
+                encoder_precision=encoder_precision, init_policy=init_policy,
+                kl_first_minibatch=float(m["kl/first_minibatch"]), kl=float(m["kl"]),
+                clip_fraction_first_minibatch=float(m["clip_fraction/first_minibatch"]),
                 rollout_len=cfg.ppo.rollout_len, epochs=cfg.ppo.num_epochs, minibatches=cfg.ppo.num_minibatches,
                 env_steps_per_s=steps / iteration_s, iteration_s=iteration_s, compile_s=compile_s,
                 phase_s=phase_s, phase_fraction={k: v / sum(phase_s.values()) for k, v in phase_s.items()},
@@ -109,6 +120,8 @@ def main(argv: list[str] | None = None) -> None:
                    help="matmul dtype(s) of the training line")
     p.add_argument("--iterations", type=int, default=5, help="timed PPO iterations")
     p.add_argument("--no-phases", action="store_true", help="time the fused iteration only (3 fewer compiles)")
+    p.add_argument("--encoder-precision", nargs="+", default=["highest"], choices=["highest", "default"])
+    p.add_argument("--init-policy", default=None, metavar="DIR", help="start from DIR/policy.msgpack")
     p.add_argument("--motions", nargs="*", default=(), help="motion cache of the training line (default synthetic)")
     p.add_argument("--generator-batch", type=int, default=256, help="batch of the batched-replan benchmark")
     a = p.parse_args(argv)
@@ -127,8 +140,10 @@ def main(argv: list[str] | None = None) -> None:
                 env_rate = r["control_steps_per_s"]
                 r["ratio_to_raw"] = env_rate / raw["control_steps_per_s"]
                 print(json.dumps({**r, "device": device}), flush=True)
-            for dtype in a.dtype if "train" in a.what else ():
-                r = bench_train(n, impl, preset, dtype, a.iterations, a.motions, phases=not a.no_phases)
+            combos = [(d, e) for d in a.dtype for e in a.encoder_precision] if "train" in a.what else []
+            for dtype, enc in combos:
+                r = bench_train(n, impl, preset, dtype, a.iterations, a.motions, phases=not a.no_phases,
+                                encoder_precision=enc, init_policy=a.init_policy)
                 if raw is not None:
                     r["ratio_to_raw"] = r["env_steps_per_s"] / raw["control_steps_per_s"]
                 if env_rate is not None:

@@ -182,7 +182,13 @@ def sgd(p: Parts, ts: TrainState, data: dict[str, Any], key: jax.Array) -> tuple
     epoch_keys = jax.random.split(jax.random.fold_in(key, jax.lax.axis_index(AXIS)), cfg.num_epochs)
     carry0 = (ts.actor_params, ts.critic_params, ts.actor_opt_state, ts.critic_opt_state, ts.lr_factor)
     learner, sgd_m = jax.lax.scan(epoch, carry0, epoch_keys)
-    return learner, {k: jnp.mean(v) for k, v in sgd_m.items()}
+    out = {k: jnp.mean(v) for k, v in sgd_m.items()}
+    # Before the first step the current policy IS the behaviour policy: a KL above ~0 here is a mismatch
+    # between the rollout's and the update's forward pass (e.g. iFSQ codes flipped by matmul rounding that
+    # depends on the batch layout), not learning, and it drives the KL-adaptive lr down for nothing.
+    out["kl/first_minibatch"] = sgd_m["kl"][0, 0]
+    out["clip_fraction/first_minibatch"] = sgd_m["clip_fraction"][0, 0]
+    return learner, out
 
 
 def iteration_metrics(p: Parts, new_ts: TrainState, traj: dict[str, Any], adv_std: jax.Array,

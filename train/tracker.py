@@ -143,10 +143,12 @@ CONTINUE_IGNORED = ("iterations", "checkpoint_every", "log_every")  # may change
 # ppo.num_envs / env.impl, compared below through the learner tree and the rest of the config)
 
 
-def save_learner(out: pathlib.Path, ts: Any, conf: dict) -> list[pathlib.Path]:
-    """The portable learner state of `ts` (no env state) beside the deploy file; each part <= 15 MiB."""
+def save_learner(out: pathlib.Path, ts: Any, conf: dict, env_steps: int) -> list[pathlib.Path]:
+    """The portable learner state of `ts` (no env state) beside the deploy file; each part <= 15 MiB.
+    `env_steps` is the run's total (runs continued with another env count make it differ from
+    iteration · envs · rollout_len)."""
     return tree_file.save_tree(out, LEARNER, ppo.learner_state(ts), conf,
-                               extra={"iteration": int(ts.iteration), "env_steps": ts.env_steps})
+                               extra={"iteration": int(ts.iteration), "env_steps": int(env_steps)})
 
 
 def _without_batch_and_impl(conf: dict) -> dict:
@@ -266,7 +268,7 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
         if done % cfg.checkpoint_every == 0 or done == cfg.iterations or out_of_time:
             if checkpoint.latest_step(ckpt_dir) != done:
                 checkpoint.save(ckpt_dir, done, ts, conf)
-            save_learner(out, ts, conf)
+            save_learner(out, ts, conf, steps0 + (done - start) * steps_per_it)
             export(out, ts, cfg, meta)
         if out_of_time:
             print(f"time limit {time_limit:.0f} s reached at iteration {done}: checkpoint and learner state "
