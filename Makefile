@@ -3,13 +3,17 @@ PYTHON ?= python3.11
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# ONNX export: installed without its declared deps (orbax-checkpoint<0.11.37 conflicts with our pin; the
+# export needs only the [deploy] extra). `pip check` reports that declared conflict; it is expected.
+JAX2ONNX ?= jax2onnx==0.17.1
 
 .PHONY: install test lint bench train-tracker train-generator eval
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install -q -e '.[dev,deploy]'
+	$(PY) -m pip install -q --no-deps '$(JAX2ONNX)'
 	@touch $(STAMP)
 
 install: $(STAMP)

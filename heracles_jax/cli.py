@@ -19,9 +19,15 @@ from typing import NoReturn
 from heracles_jax.mjx_warp import WarpUnavailableError
 from heracles_jax.motion.validate import MotionFormatError
 
+
+class BadInputError(ValueError):
+    """Raise this for input the user must fix (a flag value, a missing optional package)."""
+
+
 # Errors that always mean "bad input" (a path, a file, an optional extra), wherever they are raised.
-BAD_INPUT: tuple[type[BaseException], ...] = (MotionFormatError, FileNotFoundError, NotADirectoryError,
-                                              IsADirectoryError, PermissionError, WarpUnavailableError)
+BAD_INPUT: tuple[type[BaseException], ...] = (BadInputError, MotionFormatError, FileNotFoundError,
+                                              NotADirectoryError, IsADirectoryError, PermissionError,
+                                              WarpUnavailableError)
 
 
 def fail(message: object) -> NoReturn:
