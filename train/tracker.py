@@ -16,6 +16,7 @@ import dataclasses
 import json
 import pathlib
 import shutil
+import sys
 import time
 from typing import Any, NamedTuple
 
@@ -25,7 +26,7 @@ import numpy as np
 
 from envs.config import EnvConfig
 from envs.tracking import TrackingEnv
-from heracles_jax import checkpoint, networks, quant, runlog, tree_file
+from heracles_jax import checkpoint, cli, networks, quant, runlog, tree_file
 from heracles_jax import sampler as sampler_lib
 from heracles_jax.motion import load_motions
 from train import ppo
@@ -372,9 +373,11 @@ def parse(argv: list[str] | None = None) -> Args:
 
 def main(argv: list[str] | None = None) -> None:
     a = parse(argv)
-    train(a.cfg, a.out, resume=a.resume, overwrite=a.overwrite, time_limit=a.time_limit,
-          continue_from=a.continue_from)
+    # a learner/checkpoint of another config, or damaged files: one line, not a traceback
+    with cli.bad_input((tree_file.TreeFileError, checkpoint.CheckpointMismatchError)):
+        train(a.cfg, a.out, resume=a.resume, overwrite=a.overwrite, time_limit=a.time_limit,
+              continue_from=a.continue_from)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli.run(main))
