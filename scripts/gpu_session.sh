@@ -9,7 +9,8 @@
 #   ENVS       benchmark batch sizes (default "4096 16384");  IMPL  tracker impl (default warp)
 #   ITERS      tracker iterations target (default 100000: the time limit ends the run)
 #   DTYPE      tracker matmul dtype when it starts from $CONTINUE (default float32)
-#   GEN_ARGS   arguments of `train.generator` for the generator / gen-bg stages (an --out under $HJ)
+#   GEN_ARGS   arguments of `train.generator` for the generator stage (an --out under $HJ)
+#   GEN_SET    the generator runs of the gen-bg stage (scripts/gpu_generators.sh: main | ablations)
 #   GEN_LIMIT  seconds for gen-bg (runs beside the tracker on the same GPU, with its own memory share)
 #   FID_ARGS   arguments of `eval.plan_fidelity` for the fidelity stage
 set -u
@@ -25,7 +26,9 @@ pack() {
   for run in "$HJ"/tracker "$HJ"/gen*; do
     [ -d "$run" ] || continue
     name=$(basename "$run"); mkdir -p "$R/$name"
-    (cd "$run" && cp -r $(ls | grep -v '^ckpt$\|^checkpoints$\|^learner\.') "$R/$name/" 2>/dev/null)
+    # everything but checkpoints and the learner parts (returned beside the tarball), files under 12 MB
+    (cd "$run" && find . -maxdepth 1 -type f -size -12M ! -name 'learner.*' -exec cp {} "$R/$name/" \;)
+    find "$run" -maxdepth 1 -type f -size +12M -exec ls -la {} \; > "$R/$name/not_returned.txt"
     du -sh "$run"/ckpt* "$run"/checkpoints* 2>/dev/null > "$R/$name/checkpoint_sizes.txt"
   done
   [ -f "$HJ/tracker/learner.json" ] && cp "$HJ"/tracker/learner.* "$OUT/"
@@ -66,8 +69,8 @@ for stage in ${STAGES:-tracker}; do
         > "$R/generator.log" 2>&1
       echo "generator rc=$?"; tail -n 3 "$R/generator.log" ;;
     gen-bg)
-      XLA_PYTHON_CLIENT_MEM_FRACTION=${GEN_MEM:-0.15} timeout "${GEN_LIMIT:-300}" bash -c \
-        "$GEN_CMDS" > "$R/gen-bg.log" 2>&1 &
+      XLA_PYTHON_CLIENT_MEM_FRACTION=${GEN_MEM:-0.15} timeout "${GEN_LIMIT:-$(( $(left) - 40 ))}" \
+        bash scripts/gpu_generators.sh > "$R/gen-bg.log" 2>&1 &
       GEN_PID=$!; echo "gen-bg started (pid $GEN_PID)" ;;
     fidelity)
       timeout $(( $(left) - 20 )) python3 -m eval.plan_fidelity ${FID_ARGS:?set FID_ARGS} > "$R/fidelity.log" 2>&1
