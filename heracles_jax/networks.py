@@ -105,17 +105,17 @@ class IFSQPolicy(nn.Module):
     activation: Callable[[jax.Array], jax.Array] = nn.elu
     layer_norm: bool = False
     dtype: Any = jnp.float32  # matmul dtype; the quantizer, outputs and params stay float32
-    # The encoder feeds a rounding: matmul rounding that depends on the batch layout (TF32, bf16) flips
-    # codes between the rollout's and the update's forward pass. "highest" computes it in full float32.
-    encoder_precision: str = "highest"
+    # The encoder feeds a rounding, so it never runs in bf16 (`dtype` is for the heads). "default" lets the
+    # backend use TF32 (recent GPUs); "highest" is full float32, for when matmul rounding that depends on the
+    # batch layout flips codes between the rollout's and the update's forward pass (see kl/first_minibatch).
+    encoder_precision: str = "default"
 
     def setup(self) -> None:
         check_levels(self.levels)
-        exact = self.encoder_precision == "highest"
         self.encoder = MLP(
             tuple(self.encoder_hidden) + (self.latent_dim,), activation=self.activation,
-            layer_norm=self.layer_norm, dtype=jnp.float32 if exact else self.dtype,
-            precision=jax.lax.Precision.HIGHEST if exact else None,
+            layer_norm=self.layer_norm, dtype=jnp.float32,
+            precision=jax.lax.Precision.HIGHEST if self.encoder_precision == "highest" else None,
         )
         self.recon_decoder = _ReconDecoder(self.recon_hidden, activation=self.activation,
                                            layer_norm=self.layer_norm, dtype=self.dtype)
@@ -200,10 +200,27 @@ COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 
 _MLP_PAPER = (4096, 2048, 1024, 512, 256)  # Tab. 3: MLP actor and MLP critic
 
+# network kind -> the observation keys its actor reads (envs with bm_obs=True produce "bm")
+POLICY_OBS_KEYS: dict[str, tuple[str, ...]] = {
+    "ifsq": ("proprio_hist", "ref_window"),
+    "mlp": ("bm",),
+    "transformer": ("bm", "proprio_hist", "ref_window"),
+    "vqvae": ("bm",),
+    "ifsq_bm": ("bm", "ref_window"),  # ref_window only for its height column ("+H")
+}
+
+
+def actor_obs_keys(policy: str) -> tuple[str, ...]:
+    """The observation keys the actor of network kind `policy` (TrackerNetConfig.policy) reads."""
+    return POLICY_OBS_KEYS[policy]
+
 
 @dataclasses.dataclass(frozen=True)
 class TrackerNetConfig:
-    """Tracker network sizes. policy "ifsq" -> IFSQPolicy, "mlp" -> MLPActor; critic always Critic.
+    """Tracker network sizes. policy "ifsq" -> IFSQPolicy, "mlp" -> MLPActor, "transformer" ->
+    baselines.TransformerPolicy (tf_*), "vqvae" -> baselines.BMEncDecPolicy with a learned codebook (vq_*;
+    encoder/decoder widths shared with iFSQ), "ifsq_bm" -> BMEncDecPolicy with iFSQ on BM + height features;
+    the critic is always Critic.
 
     Presets: smoke (CPU tests), gpu (one H100), paper. Tab. 3 gives only the MLP baseline sizes; the iFSQ
     encoder/decoder widths, latent_dim and levels are this project's choice (see `paper`).
@@ -218,12 +235,21 @@ class TrackerNetConfig:
     action_hidden: tuple[int, ...] = (512, 256, 128)
     mlp_actor_hidden: tuple[int, ...] = (512, 256, 128)
     critic_hidden: tuple[int, ...] = (512, 256, 128)
+    tf_dim: int = 128  # transformer token width
+    tf_heads: int = 4
+    tf_layers: int = 2
+    tf_ff: int = 256  # feed-forward width of each block
+    tf_tokenizer_hidden: tuple[int, ...] = (256,)  # per-modality tokenizer MLP hidden widths (-> tf_dim)
+    tf_head_hidden: tuple[int, ...] = (512, 256, 128)  # action head on the aggregation token
+    vq_codes: int = 1024  # VQ-VAE codebook size K
+    vq_dim: int = 64  # VQ-VAE code / latent width
+    vq_beta: float = 0.25  # commitment loss weight β (van den Oord et al.)
     init_log_std: float = 0.0
     action_dim: int = 29
     activation: str = "elu"
     layer_norm: bool = False
     dtype: str = "float32"  # matmul dtype: "float32" (TF32 on the GPU) or "bfloat16"; params stay float32
-    encoder_precision: str = "highest"  # iFSQ encoder matmuls: "highest" (full float32) or "default"
+    encoder_precision: str = "default"  # iFSQ encoder (always float32): "default" (TF32 on GPUs) or "highest"
 
     def __post_init__(self) -> None:
         if self.encoder_precision not in ("highest", "default"):
@@ -231,30 +257,46 @@ class TrackerNetConfig:
                              f"got {self.encoder_precision!r}")
         if self.dtype not in COMPUTE_DTYPES:
             raise ValueError(f"TrackerNetConfig.dtype must be one of {sorted(COMPUTE_DTYPES)}; got {self.dtype!r}")
-        if self.policy not in ("ifsq", "mlp"):
-            raise ValueError(f"TrackerNetConfig.policy must be 'ifsq' or 'mlp'; got {self.policy!r}")
+        if self.policy not in POLICY_OBS_KEYS:
+            raise ValueError(f"TrackerNetConfig.policy must be one of {sorted(POLICY_OBS_KEYS)}; got {self.policy!r}")
         if self.activation not in ACTIVATIONS:
             raise ValueError(
                 f"TrackerNetConfig.activation must be one of {sorted(ACTIVATIONS)}; got {self.activation!r}"
             )
         check_levels(self.levels)
-        for name in ("encoder_hidden", "recon_hidden", "action_hidden", "mlp_actor_hidden", "critic_hidden"):
+        for name in ("encoder_hidden", "recon_hidden", "action_hidden", "mlp_actor_hidden", "critic_hidden",
+                     "tf_tokenizer_hidden", "tf_head_hidden"):
             object.__setattr__(self, name, _as_widths(name, getattr(self, name)))
+        self._check_baselines()
         if self.latent_dim <= 0 or self.action_dim <= 0:
             raise ValueError(
                 f"TrackerNetConfig latent_dim and action_dim must be positive; got {self.latent_dim}, "
                 f"{self.action_dim}"
             )
 
+    def _check_baselines(self) -> None:
+        if min(self.tf_dim, self.tf_heads, self.tf_layers, self.tf_ff, self.vq_dim) <= 0 or self.vq_codes < 2:
+            raise ValueError(f"TrackerNetConfig tf_dim/tf_heads/tf_layers/tf_ff/vq_dim must be positive and "
+                             f"vq_codes >= 2; got {self.tf_dim}, {self.tf_heads}, {self.tf_layers}, {self.tf_ff}, "
+                             f"{self.vq_dim}, {self.vq_codes}")
+        if self.tf_dim % self.tf_heads:
+            raise ValueError(f"TrackerNetConfig.tf_dim ({self.tf_dim}) must be a multiple of tf_heads "
+                             f"({self.tf_heads})")
+        if not self.vq_beta >= 0:
+            raise ValueError(f"TrackerNetConfig.vq_beta must be >= 0; got {self.vq_beta}")
+
     @classmethod
     def smoke(cls, policy: str = "ifsq") -> TrackerNetConfig:
         """Tiny networks for CPU tests (compile and run in seconds)."""
         return cls(policy=policy, encoder_hidden=(64,), latent_dim=8, levels=5, recon_hidden=(64,),
-                   action_hidden=(64, 64), mlp_actor_hidden=(64, 64), critic_hidden=(64, 64))
+                   action_hidden=(64, 64), mlp_actor_hidden=(64, 64), critic_hidden=(64, 64), tf_dim=32,
+                   tf_heads=2, tf_layers=1, tf_ff=64, tf_tokenizer_hidden=(32,), tf_head_hidden=(64,),
+                   vq_codes=16, vq_dim=8)
 
     @classmethod
     def gpu(cls, policy: str = "ifsq") -> TrackerNetConfig:
-        """Moderate networks for one H100."""
+        """Moderate networks for one H100 (the field defaults): MLP actor [512, 256, 128]; transformer 2 blocks
+        of 4 heads on 128-dim tokens; VQ-VAE 1024 codes of width 64."""
         return cls(policy=policy)
 
     @classmethod
@@ -265,10 +307,15 @@ class TrackerNetConfig:
         while each channel's 9 bins stay populated (per-channel perplexity is still measurable); 9**9 < 2**31
         lets nine channels pack into one int32 code word. Decoders mirror the encoder / widen toward the
         action: recon [512, 1024], action [1024, 512, 256].
+        Transformer (Tab. 3): [512, 512] tokenizer MLPs into 512-dim tokens, 3 blocks of 4 heads (feed-forward
+        2048, not given), action head [2048, 1024, 256]; its Tab. 3 critic [3072, 1536, 768, 512] is not
+        used: every policy shares the same critic. VQ-VAE (Tab. 3): |C| = 10,240 codes of dim 512, the
+        iFSQ encoder-decoder widths.
         """
         return cls(policy=policy, encoder_hidden=(1024, 512), latent_dim=32, levels=9,
                    recon_hidden=(512, 1024), action_hidden=(1024, 512, 256), mlp_actor_hidden=_MLP_PAPER,
-                   critic_hidden=_MLP_PAPER)
+                   critic_hidden=_MLP_PAPER, tf_dim=512, tf_heads=4, tf_layers=3, tf_ff=2048,
+                   tf_tokenizer_hidden=(512,), tf_head_hidden=(2048, 1024, 256), vq_codes=10240, vq_dim=512)
 
 
 def make_tracker_networks(cfg: TrackerNetConfig) -> tuple[nn.Module, nn.Module]:
@@ -281,10 +328,29 @@ def make_tracker_networks(cfg: TrackerNetConfig) -> tuple[nn.Module, nn.Module]:
             init_log_std=cfg.init_log_std, activation=act, layer_norm=cfg.layer_norm, dtype=dtype,
             encoder_precision=cfg.encoder_precision,
         )
-    else:
+    elif cfg.policy == "mlp":
         actor = MLPActor(
             hidden=cfg.mlp_actor_hidden, action_dim=cfg.action_dim, init_log_std=cfg.init_log_std,
             activation=act, layer_norm=cfg.layer_norm, dtype=dtype,
         )
+    else:
+        actor = _make_baseline_actor(cfg, act, dtype)
     critic = Critic(hidden=cfg.critic_hidden, activation=act, layer_norm=cfg.layer_norm, dtype=dtype)
     return actor, critic
+
+
+def _make_baseline_actor(cfg: TrackerNetConfig, act: Callable, dtype: Any) -> nn.Module:
+    from heracles_jax import baselines  # baselines builds on this module's MLP
+
+    common = dict(action_dim=cfg.action_dim, init_log_std=cfg.init_log_std, activation=act,
+                  layer_norm=cfg.layer_norm, dtype=dtype)
+    if cfg.policy == "transformer":
+        return baselines.TransformerPolicy(
+            dim=cfg.tf_dim, heads=cfg.tf_heads, layers=cfg.tf_layers, ff_dim=cfg.tf_ff,
+            tokenizer_hidden=cfg.tf_tokenizer_hidden, head_hidden=cfg.tf_head_hidden, **common)
+    vqvae = cfg.policy == "vqvae"
+    return baselines.BMEncDecPolicy(
+        encoder_hidden=cfg.encoder_hidden, latent_dim=cfg.vq_dim if vqvae else cfg.latent_dim,
+        recon_hidden=cfg.recon_hidden, action_hidden=cfg.action_hidden, quantizer="vq" if vqvae else "ifsq",
+        num_codes=cfg.vq_codes, levels=cfg.levels, height=not vqvae, encoder_precision=cfg.encoder_precision,
+        **common)

@@ -46,15 +46,16 @@ for stage in ${STAGES:-tracker}; do
         --what raw env --steps 20 > "$R/bench-$impl.log" 2>&1
       grep '^{' "$R/bench-$impl.log" | tee -a "$R/bench.jsonl" ;;
     bench-train)
-      # raw + env + the training phase split (float32), then the fused iteration in bfloat16
+      # raw + env + the training phase split (float32, TF32 encoder), then the fused iteration with an exact
+      # float32 encoder and with bf16 heads
       # from the shipped actor, so that the first-minibatch KL (rollout vs update forward pass) means something
       B=(--envs 16384 --impl "${IMPL:-warp}" --motions data_cache/train_real.npz --init-policy checkpoints/tracker)
       timeout "${BENCH_LIMIT:-220}" python3 -m train.bench "${B[@]}" --what raw env train --steps 20 \
         --dtype float32 > "$R/bench-train.log" 2>&1
-      timeout "${TF32_LIMIT:-90}" python3 -m train.bench "${B[@]}" --what train --no-phases --dtype float32 \
-        --encoder-precision default >> "$R/bench-train.log" 2>&1
-      timeout "${BF16_LIMIT:-90}" python3 -m train.bench "${B[@]}" --what train --no-phases --dtype bfloat16 \
+      timeout "${EXACT_LIMIT:-90}" python3 -m train.bench "${B[@]}" --what train --no-phases --dtype float32 \
         --encoder-precision highest >> "$R/bench-train.log" 2>&1
+      timeout "${BF16_LIMIT:-90}" python3 -m train.bench "${B[@]}" --what train --no-phases --dtype bfloat16 \
+        >> "$R/bench-train.log" 2>&1
       grep '^{' "$R/bench-train.log" | tee -a "$R/bench.jsonl" ;;
     tracker)
       if [ -f "$HJ/tracker/config.json" ]; then args=(--resume "$HJ/tracker")

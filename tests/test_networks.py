@@ -238,8 +238,8 @@ def test_mlp_layer_norm_and_final_activation():
 
 
 def test_bf16_matmuls_keep_float32_params_outputs_and_exact_encoder():
-    # dtype="bfloat16" computes the heads in bf16; params, outputs and (encoder_precision="highest") the
-    # encoder that feeds the iFSQ rounding stay float32, so the codes equal the float32 network's.
+    # dtype="bfloat16" computes the heads in bf16; params, outputs and the encoder that feeds the iFSQ
+    # rounding stay float32, so the codes equal the float32 network's.
     cfg32 = TrackerNetConfig.smoke("ifsq")
     cfg16 = dataclasses.replace(cfg32, dtype="bfloat16")
     a32, c32 = make_tracker_networks(cfg32)

@@ -44,7 +44,7 @@ def _best(fn: Callable[[], Any], repeats: int) -> float:
 
 
 def train_config(num_envs: int, impl: str, preset: str, dtype: str, motions: Sequence[str] = (),
-                 encoder_precision: str = "highest") -> tracker.TrackerConfig:
+                 encoder_precision: str = "default") -> tracker.TrackerConfig:
     cfg = tracker.TrackerConfig.preset_config(preset, "ifsq")
     net = dataclasses.replace(cfg.net, dtype=dtype, encoder_precision=encoder_precision)
     return dataclasses.replace(cfg, motions=tuple(motions), ppo=dataclasses.replace(cfg.ppo, num_envs=num_envs),
@@ -53,7 +53,7 @@ def train_config(num_envs: int, impl: str, preset: str, dtype: str, motions: Seq
 
 def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "float32", iterations: int = 5,
                 motions: Sequence[str] = (), log_every: int = 10, phases: bool = True,
-                encoder_precision: str = "highest", init_policy: str | None = None) -> dict:
+                encoder_precision: str = "default", init_policy: str | None = None) -> dict:
     """Env steps/s of the fused PPO iteration and the seconds of each phase (module docstring).
     `init_policy` (a run folder with policy.msgpack) starts from a trained actor, where the first-minibatch
     KL (rollout vs update forward pass of the same params) is worth reading."""
@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> None:
                    help="matmul dtype(s) of the training line")
     p.add_argument("--iterations", type=int, default=5, help="timed PPO iterations")
     p.add_argument("--no-phases", action="store_true", help="time the fused iteration only (3 fewer compiles)")
-    p.add_argument("--encoder-precision", nargs="+", default=["highest"], choices=["highest", "default"])
+    p.add_argument("--encoder-precision", nargs="+", default=["default"], choices=["highest", "default"])
     p.add_argument("--init-policy", default=None, metavar="DIR", help="start from DIR/policy.msgpack")
     p.add_argument("--motions", nargs="*", default=(), help="motion cache of the training line (default synthetic)")
     p.add_argument("--generator-batch", type=int, default=256, help="batch of the batched-replan benchmark")
