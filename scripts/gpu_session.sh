@@ -18,13 +18,14 @@ T0=$(date +%s); BUDGET=${BUDGET:-560}; HJ=${HJ:-/tmp/hj}
 left() { echo $(( BUDGET - ($(date +%s) - T0) )); }
 mkdir -p "$HJ" "$OUT/res"
 R="$OUT/res"
+touch "$HJ/.call_start"  # runs not written to during this call are not packed again
 source scripts/device_setup.sh > "$R/setup.log" 2>&1 || { cat "$R/setup.log"; exit 1; }
 cat "$R/setup.log"
 GEN_PID=""
 pack() {
   [ -n "$GEN_PID" ] && { wait "$GEN_PID"; echo "gen-bg rc=$?"; tail -n 3 "$R/gen-bg.log"; }
   for run in "$HJ"/tracker "$HJ"/gen*; do
-    [ -d "$run" ] || continue
+    [ -d "$run" ] && [ "$run" -nt "$HJ/.call_start" ] || continue
     name=$(basename "$run"); mkdir -p "$R/$name"
     # everything but checkpoints and the learner parts (returned beside the tarball), files under 12 MB
     (cd "$run" && find . -maxdepth 1 -type f -size -12M ! -name 'learner.*' -exec cp {} "$R/$name/" \;)
