@@ -10,6 +10,8 @@ t + i (0 <= i < N_exec) is buffer[i : i + W].
 Which reference frame: the generator is trained to pair the start state with the reference at the END of
 its segment (>= H frames later), so by default the target is the library frame at t + `lookahead` with
 lookahead = H (clamped at the clip end); `lookahead=0` gives the literal "current reference frame".
+A generator trained with `model.cond_time` also reads the lookahead as its time to the target (frames);
+with `sampler.fixed_noise` every replan of an episode uses the same noise sample.
 
 Padding: the buffer holds max(H + 1, N_exec − 1 + W) frames. With the paper's W = 10, H = 10, N_exec = 2
 the window never reads past the plan (frames t .. t+10 = plan frames 0 .. 10). When it would (a longer
@@ -72,12 +74,15 @@ class Planner:
         qadr = np.asarray(observer.spec.qpos_adr)
         layout = observer.sim_layout
         cfg = gen.cfg
+        lookahead = float(max(self.lookahead, 1))
 
         def plan(params, stats, sim, target_row, seed, t):
             qpos = layout.unpack(sim)["qpos"]
             rs = RobotState(root_pos=qpos[:3], root_quat=qpos[3:7], joint_pos=qpos[qadr])
-            key = jax.random.fold_in(jax.random.PRNGKey(seed), t)
-            out = flow.plan_one(params, stats, rs, win_frames(target_row), key, cfg)
+            key = flow.episode_key(seed, t, cfg.sampler)  # fold_in(seed, t); seed only with fixed_noise
+            # the time to the target is the lookahead (a cond_time model reads it; at the clip end the
+            # clamped reference stays on its last frame, so "reach it at t + lookahead" still holds)
+            out = flow.plan_one(params, stats, rs, win_frames(target_row), key, cfg, lookahead)
             return WIN.pack_jnp(out.frames, (cfg.horizon_frames + 1,))
 
         self._plan = jax.jit(plan)

@@ -7,7 +7,8 @@ A method is a tracker, optionally driven by a generator (Heracles mode). On the 
 
 e.g. `iFSQ=checkpoints/tracker/policy.msgpack`, `Heracles=ckpt/tracker/policy.msgpack+ckpt/generator`,
 `w/o warm start=ckpt/tracker/policy.msgpack+ckpt/generator@warm_start=0`. Options override the generator's
-sampler (warm_start, inpaint, noise_scale, steps, t_start) or the closed loop (replan_every, lookahead).
+sampler (warm_start, inpaint, noise_scale, steps, t_start, fixed_noise) or the closed loop (replan_every,
+lookahead).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 
 from heracles_jax import checkpoint
 
-SAMPLER_KEYS = ("warm_start", "inpaint", "noise_scale", "steps", "t_start")
+SAMPLER_KEYS = ("warm_start", "inpaint", "noise_scale", "steps", "t_start", "fixed_noise")
 LOOP_KEYS = ("replan_every", "lookahead")
 
 
@@ -80,7 +81,7 @@ def parse_method(spec: str) -> MethodSpec:
             if k not in SAMPLER_KEYS + LOOP_KEYS:
                 raise ValueError(f"method {name!r}: unknown option {k!r} (known: {SAMPLER_KEYS + LOOP_KEYS})")
             val = _value(v)
-            if k in ("warm_start", "inpaint"):
+            if k in ("warm_start", "inpaint", "fixed_noise"):
                 val = bool(val)
             opts.append((k, val))
     tracker, _, gen = rest.partition("+")
