@@ -296,6 +296,13 @@ def main(argv: Sequence[str] | None = None) -> int:
               "completed.\n")
     paths = report.write_all(out, results, [m.name for m in methods], baseline, meta_info, args.push_set,
                              header)
+    from eval import plan_fidelity  # open-loop plan fidelity of every method with a generator (#12)
+
+    fidelity = plan_fidelity.eval_section(methods, sets.get("full") or next(iter(sets.values())), args.seed,
+                                          log=log)
+    if fidelity:
+        with paths["md"].open("a") as f:
+            f.write("\n" + fidelity)
     if not args.quiet:
         print(paths["md"].read_text())
     log("wrote " + ", ".join(str(p) for p in paths.values()) +

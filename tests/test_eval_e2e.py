@@ -54,6 +54,8 @@ def test_sim2sim_writes_tables(ckpts, tmp_path):
     md = (out / "results.md").read_text()
     assert "Full test set" in md and "Discretized" in md and "Robustness" in md and "× real time" in md
     assert "| iFSQ (baseline) |" in md and "| Heracles w/o warm start |" in md and "%)" in md
+    fid = md.split("### Plan fidelity")[1]  # the open-loop section, one row per generator method
+    assert "| Heracles |" in fid and "| Heracles w/o warm start |" in fid and "| iFSQ |" not in fid
     data = json.loads((out / "results.json").read_text())
     assert len(data["clips"]) == 3 * (2 + 2 + 2)  # methods × (full + discretized + pushed full)
     assert {(a["set"], a["push"]) for a in data["aggregates"]} == {("full", 0.0), ("discretized", 0.0),
