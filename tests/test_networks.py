@@ -211,7 +211,7 @@ def test_config_validation_and_init_log_std():
     with pytest.raises(ValueError, match="odd integer"):
         TrackerNetConfig(levels=8)
     with pytest.raises(ValueError, match="policy"):
-        TrackerNetConfig(policy="transformer")
+        TrackerNetConfig(policy="resnet")
     with pytest.raises(ValueError, match="activation"):
         TrackerNetConfig(activation="swish9")
     with pytest.raises(ValueError, match="encoder_hidden"):

@@ -1,0 +1,75 @@
+"""Vector quantization for the VQ-VAE tracker baseline (paper Tab. 3/4 "VQ-VAE"; van den Oord et al. 2017).
+
+A learned codebook C (K, d); each encoder output z_e (..., d) is replaced by its nearest code e = C[k*],
+k* = argmin_k ||z_e − C_k||². The forward value of the quantized latent is exactly e; the gradient passes
+straight through to z_e (z_q = sg(e) + z_e − sg(z_e)).
+
+Codebook update: by gradient, not EMA. PPO here is pure gradient descent over the actor's params
+(train/ppo_phases.py), and an EMA codebook would be mutable state outside them (a second collection the
+rollout, the update, the learner state and the deploy file would all have to carry). The VQ-VAE loss
+    L_vq = ||sg(z_e) − e||² + β·||z_e − sg(e)||²      (codebook loss + commitment loss)
+moves the selected codes toward the encoder outputs and keeps the encoder close to its codes. Both terms
+are means over channels and batch (scale independent of d). No dead-code restarts (a restart needs
+mutable state too): code usage is logged instead (`code_usage`: fraction used, perplexity), and the
+codebook starts as N(0, 1) rows, on the scale of the encoder's outputs, so that most codes are near some
+encoder output at the start.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+sg = jax.lax.stop_gradient
+
+
+def squared_distances(z: jax.Array, codebook: jax.Array, precision=jax.lax.Precision.HIGHEST) -> jax.Array:
+    """||z − C_k||² for z (..., d) and codebook (K, d) -> (..., K), in full float32 by default: the argmin
+    over it is discrete, and batch-layout dependent matmul rounding (TF32) would flip codes between the
+    rollout's and the update's forward pass (as for the iFSQ encoder)."""
+    z = z.astype(jnp.float32)
+    cb = codebook.astype(jnp.float32)
+    cross = jnp.einsum("...d,kd->...k", z, cb, precision=precision)
+    return jnp.sum(z * z, axis=-1, keepdims=True) - 2.0 * cross + jnp.sum(cb * cb, axis=-1)
+
+
+def nearest_code(z: jax.Array, codebook: jax.Array) -> jax.Array:
+    """Index of the nearest code (ties: the lowest index) for each vector of z (..., d) -> (...) int32."""
+    return jnp.argmin(squared_distances(z, codebook), axis=-1).astype(jnp.int32)
+
+
+def vq_quantize(z_e: jax.Array, codebook: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(z_q, indices, e): e = codebook[indices] (gradient to the codebook), z_q = sg(e) + z_e − sg(z_e):
+    forward value exactly e, d z_q / d z_e = identity (straight-through), no gradient to the codebook
+    through z_q (it learns from the codebook loss only)."""
+    indices = nearest_code(sg(z_e), sg(codebook))
+    e = jnp.take(codebook, indices, axis=0).astype(z_e.dtype)
+    z_q = sg(e) + (z_e - sg(z_e))
+    return z_q, indices, e
+
+
+def vq_losses(z_e: jax.Array, e: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Per vector (...): (codebook loss mean_d (sg(z_e) − e)², commitment loss mean_d (z_e − sg(e))²)."""
+    return jnp.mean(jnp.square(sg(z_e) - e), axis=-1), jnp.mean(jnp.square(z_e - sg(e)), axis=-1)
+
+
+def vq_loss(codebook_loss: jax.Array, commit_loss: jax.Array, beta: float) -> jax.Array:
+    """L_vq = mean(codebook loss) + β · mean(commitment loss), over the batch (scalar)."""
+    return jnp.mean(codebook_loss) + beta * jnp.mean(commit_loss)
+
+
+def code_counts(indices: jax.Array, num_codes: int) -> jax.Array:
+    """How often each of the K codes is selected in a batch of indices (any shape) -> (K,) int32."""
+    return jnp.bincount(indices.reshape(-1), length=num_codes).astype(jnp.int32)
+
+
+def code_usage(indices: jax.Array, num_codes: int) -> dict[str, jax.Array]:
+    """Usage statistics of a batch of code indices: counts (K,), fraction_used (), perplexity () =
+    exp(entropy of the empirical code distribution) in [1, min(K, N)], unique_codes () int32."""
+    counts = code_counts(indices, num_codes)
+    n = max(int(indices.size), 1)
+    p = counts.astype(jnp.float32) / n
+    entropy = -jnp.sum(jnp.where(counts > 0, p * jnp.log(jnp.where(counts > 0, p, 1.0)), 0.0))
+    used = jnp.sum((counts > 0).astype(jnp.int32))
+    return dict(counts=counts, fraction_used=used.astype(jnp.float32) / num_codes,
+                perplexity=jnp.exp(entropy), unique_codes=used)
