@@ -13,12 +13,14 @@ from train import tracker
 
 
 @pytest.mark.parametrize("preset", ["smoke", "gpu", "paper"])
-@pytest.mark.parametrize("policy", ["ifsq", "mlp"])
+@pytest.mark.parametrize("policy", list(tracker.POLICIES))
 def test_config_round_trip(preset, policy):
     cfg = tracker.TrackerConfig.preset_config(preset, policy)
     d = json.loads(json.dumps(checkpoint.config_to_dict(cfg)))
     assert tracker.config_from_dict(d) == cfg
-    assert cfg.env.bm_obs == (policy == "mlp")
+    assert cfg.env.bm_obs == (policy in ("mlp", "transformer", "vqvae", "ifsq_bm"))
+    assert cfg.env.height_obs == (policy in ("ifsq_bm", "ifsq_h"))
+    assert cfg.net.policy == tracker.POLICIES[policy].net
 
 
 def test_presets_scale_up():

@@ -21,15 +21,15 @@ import time
 from typing import Any, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from envs.config import EnvConfig
 from envs.tracking import TrackingEnv
-from heracles_jax import checkpoint, cli, networks, quant, runlog, tree_file
+from heracles_jax import checkpoint, cli, networks, runlog, tree_file
 from heracles_jax import sampler as sampler_lib
 from heracles_jax.motion import load_motions
 from train import ppo
+from train.tracker_policies import POLICIES, PolicyPreset, code_usage_fn, make_aux_loss  # noqa: F401
 
 CURVES = ("episode/return", "episode/length", "episode/score", "reward/mean_step", "env/track/joint_err",
           "env/terminated", "loss/aux",
@@ -39,7 +39,7 @@ CURVES = ("episode/return", "episode/length", "episode/score", "reward/mean_step
 @dataclasses.dataclass(frozen=True)
 class TrackerConfig:
     preset: str = "smoke"
-    policy: str = "ifsq"  # ifsq | mlp
+    policy: str = "ifsq"  # a POLICIES name: ifsq | mlp | transformer | vqvae | ifsq_bm | ifsq_h
     iterations: int = 40
     seed: int = 0
     motions: tuple[str, ...] = ()  # empty: the synthetic default corpus
@@ -53,20 +53,23 @@ class TrackerConfig:
 
     @classmethod
     def preset_config(cls, name: str, policy: str = "ifsq") -> TrackerConfig:
-        bm = policy == "mlp"
+        if policy not in POLICIES:
+            raise ValueError(f"unknown policy {policy!r} ({' | '.join(POLICIES)})")
+        kind, bm, height = POLICIES[policy]
+        obs = dict(bm_obs=bm, height_obs=height)
         if name == "smoke":
             # CPU minutes: a smaller initial action noise (std 0.37 instead of 1) so that the action-rate
             # penalty does not dominate the first iterations of such a short run.
-            net = dataclasses.replace(networks.TrackerNetConfig.smoke(policy), init_log_std=-1.0)
-            return cls(preset=name, policy=policy, iterations=80, env=EnvConfig.smoke(bm_obs=bm), net=net)
+            net = dataclasses.replace(networks.TrackerNetConfig.smoke(kind), init_log_std=-1.0)
+            return cls(preset=name, policy=policy, iterations=80, env=EnvConfig.smoke(**obs), net=net)
         if name == "gpu":
             return cls(preset=name, policy=policy, iterations=3000, checkpoint_every=200, log_every=10,
-                       env=EnvConfig.gpu(bm_obs=bm), ppo=dataclasses.replace(ppo.PPOConfig.gpu(), num_envs=16384),
-                       net=networks.TrackerNetConfig.gpu(policy), sampler=sampler_lib.SamplerConfig())
+                       env=EnvConfig.gpu(**obs), ppo=dataclasses.replace(ppo.PPOConfig.gpu(), num_envs=16384),
+                       net=networks.TrackerNetConfig.gpu(kind), sampler=sampler_lib.SamplerConfig())
         if name == "paper":
             return cls(preset=name, policy=policy, iterations=100_000, checkpoint_every=1000, log_every=50,
-                       env=EnvConfig.paper(bm_obs=bm), ppo=ppo.PPOConfig.paper(),
-                       net=networks.TrackerNetConfig.paper(policy), sampler=sampler_lib.SamplerConfig())
+                       env=EnvConfig.paper(**obs), ppo=ppo.PPOConfig.paper(),
+                       net=networks.TrackerNetConfig.paper(kind), sampler=sampler_lib.SamplerConfig())
         raise ValueError(f"unknown preset {name!r} (smoke | gpu | paper)")
 
 
@@ -94,12 +97,6 @@ def config_from_dict(d: dict) -> TrackerConfig:
     return build(TrackerConfig, d)
 
 
-def make_aux_loss(cfg: TrackerConfig):
-    if cfg.policy != "ifsq":
-        return None
-    return lambda aux, obs: networks.recon_loss(aux["recon"], obs["ref_window"])
-
-
 def build(cfg: TrackerConfig, devices=None, phases: bool = False):
     """(env, env_params, init_fn, iteration_fn, actor, meta) for a config; phases=True appends the
     phase-split functions of ppo.make_train_fns (for `make bench`)."""
@@ -112,24 +109,6 @@ def build(cfg: TrackerConfig, devices=None, phases: bool = False):
         bin_clip=lib.bin_clip, devices=devices, env_params=params, phases=phases,
     )
     return (env, params, *fns[:2], actor, meta) + tuple(fns[2:])
-
-
-def code_usage_fn(actor, cfg: TrackerConfig):
-    """Jitted iFSQ code statistics of the current observations (for logging), or None for the MLP."""
-    if cfg.policy != "ifsq":
-        return None
-    norm_cfg = cfg.ppo.normalizer_config
-
-    @jax.jit
-    def usage(actor_params, normalizer, obs):
-        from heracles_jax import normalizer as norm_lib
-
-        _, _, aux = actor.apply(actor_params, norm_lib.normalize(normalizer, obs, norm_cfg))
-        u = quant.code_usage(aux["indices"], cfg.net.levels)
-        return {"ifsq/fraction_used": jnp.mean(u["fraction_used"]), "ifsq/perplexity": jnp.mean(u["perplexity"]),
-                "ifsq/code_perplexity": u["code_perplexity"], "ifsq/unique_codes": u["unique_codes"]}
-
-    return usage
 
 
 def export(out: pathlib.Path, ts: Any, cfg: TrackerConfig, meta) -> pathlib.Path:
@@ -311,7 +290,9 @@ def _config_of_run(p: argparse.ArgumentParser, flag: str, folder: pathlib.Path) 
 def parse(argv: list[str] | None = None) -> Args:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default=None, choices=["smoke", "gpu", "paper"], help="default smoke")
-    p.add_argument("--policy", default=None, choices=["ifsq", "mlp"], help="default ifsq")
+    p.add_argument("--policy", default=None, choices=list(POLICIES),
+                   help="default ifsq; the baselines of the paper's Tab. 4: mlp, transformer, vqvae (BM "
+                        "observations), ifsq_bm (BM + height), ifsq_h (proposed + height)")
     p.add_argument("--motions", nargs="*", default=None, help="motion files/folders or a library cache")
     p.add_argument("--envs", type=int, default=None)
     p.add_argument("--iterations", type=int, default=None, help="PPO iterations (each envs × 24 env steps)")
