@@ -32,8 +32,8 @@ HEAD = ("| variant | on-ref err @2 / 5 / 10 | ratio@10 | window ratio | root ori
 
 
 def parse_row(text: str) -> tuple[str, str, dict]:
-    name, _, rest = text.partition("=")
-    gen, _, opts = rest.partition("@")
+    head, _, opts = text.partition("@")
+    name, _, gen = head.rpartition("=")  # the name may contain '=' (e.g. "eps=0"), the path may not
     from eval import policy
 
     over = {}
