@@ -455,3 +455,14 @@ def test_learner_shape_mismatch_is_named(train_fns, tmp_path):
         tree_file.load_tree(tmp_path, "l", wider)
     with pytest.raises(FileNotFoundError, match="no saved nothing"):
         tree_file.load_tree(tmp_path, "nothing", learner)
+
+
+def test_critic_lr_can_be_decoupled_from_the_kl_factor():
+    cfg = dataclasses.replace(CFG, critic_lr_follows_kl=False, kl_target=1e-9)  # factor falls every step
+    env = PointMassEnv(PointMassConfig(num_envs=cfg.num_envs))
+    init_fn, it_fn = ppo.make_train_fns(env, ToyActor(), ToyCritic(), cfg, sampler_cfg=SAMPLER)
+    ts, m = it_fn(init_fn(jax.random.PRNGKey(0)))
+    assert float(m["lr/factor"]) < 0.1 and float(m["lr/actor"]) < 0.1 * cfg.actor_lr
+    assert float(m["lr/critic"]) == pytest.approx(cfg.critic_lr)
+    assert float(ts.critic_opt_state.hyperparams["learning_rate"]) == pytest.approx(cfg.critic_lr)
+    assert float(ts.actor_opt_state.hyperparams["learning_rate"]) == pytest.approx(float(m["lr/actor"]))

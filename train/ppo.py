@@ -21,7 +21,8 @@ entropy terms. The step BEFORE a truncation is still bootstrapped normally from 
 KL-adaptive learning rate (rsl_rl style): after each minibatch's forward pass, with the exact KL between
 the behaviour and current Gaussians, kl > 2·kl_target → factor /= 1.5, kl < kl_target/2 → factor *= 1.5;
 the factor then applies to this minibatch's step. One shared factor scales both learning rates
-(actor_lr·f, critic_lr·f, their ratio fixed), clamped so the ACTOR lr stays in [lr_min, lr_max].
+(actor_lr·f, critic_lr·f, their ratio fixed; critic_lr_follows_kl=False keeps the critic's lr fixed), clamped so
+the ACTOR lr stays in [lr_min, lr_max].
 kl_target = None keeps the learning rates fixed.
 
 Auxiliary loss: the actor returns (mean, log_std, aux); `aux_loss_fn(aux, obs)` (obs = the normalized

@@ -33,6 +33,9 @@ class PPOConfig:
     clip_eps: float = 0.2
     actor_lr: float = 2e-3
     critic_lr: float = 1e-3
+    # rsl_rl couples both lrs to the KL factor (one optimizer); the KL measures the policy only, and a critic
+    # that restarts (a warm start from a deploy file) needs its own lr: False keeps critic_lr fixed.
+    critic_lr_follows_kl: bool = True
     kl_target: float | None = 0.01
     kl_lr_factor: float = 1.5
     lr_min: float = 1e-5
@@ -48,6 +51,10 @@ class PPOConfig:
     obs_std_min: float = 1e-2
     normalizer_skip_keys: tuple[str, ...] = ()
     adam_eps: float = 1e-8
+
+    def critic_lr_at(self, factor: jax.Array) -> jax.Array:
+        """The critic's lr for the shared KL factor (see critic_lr_follows_kl)."""
+        return self.critic_lr * factor if self.critic_lr_follows_kl else self.critic_lr * jnp.ones_like(factor)
 
     def __post_init__(self) -> None:
         for name in ("num_envs", "rollout_len", "num_epochs", "num_minibatches"):

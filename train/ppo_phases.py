@@ -165,7 +165,7 @@ def minibatch_step(p: Parts, carry: Learner, mb: dict[str, Any]) -> tuple[Learne
     ga, gc, m = _psum((ga, gc, m))
     factor = adapt_lr_factor(factor, m["kl"], cfg)
     ua, aos = p.actor_tx.update(ga, _set_lr(aos, cfg.actor_lr * factor), ap)
-    uc, cos = p.critic_tx.update(gc, _set_lr(cos, cfg.critic_lr * factor), cp)
+    uc, cos = p.critic_tx.update(gc, _set_lr(cos, cfg.critic_lr_at(factor)), cp)
     m = dict(m, **{"grad_norm/actor": _global_norm(ga), "grad_norm/critic": _global_norm(gc)})
     return (optax.apply_updates(ap, ua), optax.apply_updates(cp, uc), aos, cos, factor), m
 
@@ -219,7 +219,7 @@ def iteration_metrics(p: Parts, new_ts: TrainState, traj: dict[str, Any], adv_st
         "policy/std": _psum(jnp.sum(jnp.exp(traj["log_std"]))) / (n_steps * traj["log_std"].shape[-1]),
         "lr/factor": factor,
         "lr/actor": cfg.actor_lr * factor,
-        "lr/critic": cfg.critic_lr * factor,
+        "lr/critic": cfg.critic_lr_at(factor),
         "sampler/entropy": sampler_lib.entropy(new_probs),
         "sampler/max_prob": jnp.max(new_probs),
         "sampler/mean_difficulty": jnp.mean(new_ts.sampler.difficulty),

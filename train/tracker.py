@@ -132,12 +132,13 @@ def save_learner(out: pathlib.Path, ts: Any, conf: dict, env_steps: int) -> list
 
 
 def _without_batch_and_impl(conf: dict) -> dict:
-    """A continued run may change the env count, the physics backend and the matmul dtype: none of them
-    shapes the learner."""
+    """A continued run may change the env count, the physics backend, the matmul dtype and whether the
+    critic's lr follows the KL factor: none of them shapes the learner."""
     conf = json.loads(json.dumps(conf))
     conf.get("ppo", {}).pop("num_envs", None)
     conf.get("env", {}).pop("impl", None)
     conf.get("net", {}).pop("dtype", None)
+    conf.get("ppo", {}).pop("critic_lr_follows_kl", None)
     return conf
 
 
@@ -299,6 +300,8 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--steps", type=int, default=None, help="env steps instead of --iterations")
     p.add_argument("--impl", choices=["jax", "warp"], default=None)
     p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--critic-lr-fixed", action="store_true",
+                   help="critic lr not scaled by the KL factor (ppo.critic_lr_follows_kl=False; also with --continue)")
     p.add_argument("--dtype", choices=["float32", "bfloat16"], default=None,
                    help="matmul dtype of the networks (params stay float32; also with --continue)")
     p.add_argument("--checkpoint-every", type=int, default=None)
@@ -345,6 +348,8 @@ def parse(argv: list[str] | None = None) -> Args:
             cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, dtype=a.dtype))
     if a.checkpoint_every:
         cfg = dataclasses.replace(cfg, checkpoint_every=a.checkpoint_every)
+    if a.critic_lr_fixed and not a.resume:
+        cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, critic_lr_follows_kl=False))
     if a.iterations is not None or a.steps is not None:
         n = a.iterations if a.iterations is not None else -(-a.steps // (cfg.ppo.num_envs * cfg.ppo.rollout_len))
         cfg = dataclasses.replace(cfg, iterations=n)
