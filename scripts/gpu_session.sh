@@ -9,6 +9,7 @@
 #   ENVS       benchmark batch sizes (default "4096 16384");  IMPL  tracker impl (default warp)
 #   ITERS      tracker iterations target (default 100000: the time limit ends the run)
 #   DTYPE      tracker matmul dtype when it starts from $CONTINUE (default float32)
+#   TRACKER_FLAGS  more train.tracker flags when it starts from $CONTINUE (e.g. --critic-lr-fixed)
 #   GEN_ARGS   arguments of `train.generator` for the generator stage (an --out under $HJ)
 #   GEN_SET    the generator runs of the gen-bg stage (scripts/gpu_generators.sh: main | ablations)
 #   GEN_LIMIT  seconds for gen-bg (runs beside the tracker on the same GPU, with its own memory share)
@@ -61,7 +62,7 @@ for stage in ${STAGES:-tracker}; do
     tracker)
       if [ -f "$HJ/tracker/config.json" ]; then args=(--resume "$HJ/tracker")
       else args=(--continue "${CONTINUE:-checkpoints/tracker}" --out "$HJ/tracker" --impl "${IMPL:-warp}"
-                 --dtype "${DTYPE:-float32}"); fi
+                 --dtype "${DTYPE:-float32}" ${TRACKER_FLAGS:-}); fi
       tl=$(( $(left) - ${RESERVE:-45} ))
       XLA_PYTHON_CLIENT_MEM_FRACTION=${TRACKER_MEM:-0.75} timeout $(( tl + 40 )) python3 -m train.tracker \
         "${args[@]}" --iterations "${ITERS:-100000}" --time-limit "$tl" >> "$R/train.log" 2>&1
