@@ -83,18 +83,17 @@ class BMEncDecPolicy(nn.Module):
     activation: Callable[[jax.Array], jax.Array] = nn.elu
     layer_norm: bool = False
     dtype: Any = jnp.float32
-    encoder_precision: str = "highest"  # the encoder feeds a discrete choice (see IFSQPolicy)
+    encoder_precision: str = "default"  # the encoder feeds a discrete choice: float32 always (see IFSQPolicy)
 
     def setup(self) -> None:
         if self.quantizer not in ("vq", "ifsq"):
             raise ValueError(f"BMEncDecPolicy.quantizer must be 'vq' or 'ifsq'; got {self.quantizer!r}")
         if self.quantizer == "ifsq":
             check_levels(self.levels)
-        exact = self.encoder_precision == "highest"
         self.encoder = MLP(
             tuple(self.encoder_hidden) + (self.latent_dim,), activation=self.activation,
-            layer_norm=self.layer_norm, dtype=jnp.float32 if exact else self.dtype,
-            precision=jax.lax.Precision.HIGHEST if exact else None,
+            layer_norm=self.layer_norm, dtype=jnp.float32,
+            precision=jax.lax.Precision.HIGHEST if self.encoder_precision == "highest" else None,
         )
         if self.quantizer == "vq":
             self.codebook = self.param("codebook", nn.initializers.normal(1.0), (self.num_codes, self.latent_dim))
