@@ -123,7 +123,7 @@ def test_resolve_config_flags(tmp_path):
     assert cfg.name == "smoke" and cfg.state_dim == 35 and cfg.train.steps == 7 and cfg.train.seed == 3
     assert not cfg.sampler.warm_start and not cfg.data.noisy_state and not cfg.data.kin_weighting
     assert cfg.sampler.inpaint
-    assert not cfg.model.cond_time and cfg.data.max_segment_s == 2.0
+    assert not cfg.model.cond_time and cfg.data.max_segment_s == 1.0  # smoke preset
     cfg = tg.resolve_config(p.parse_args(["--preset", "small", "--cond-time", "--max-segment-s", "0.2"]))
     assert cfg.model.cond_time and cfg.cond_dim == 2 * 38 + 1 and cfg.data.max_segment_s == 0.2
     cfg = tg.resolve_config(p.parse_args(["--ckpt-every", "40", "--log-every", "20"]))
