@@ -177,5 +177,7 @@ def window_indices(t: int, length: int, window: int) -> np.ndarray:
 
 
 def obs_keys_needed(policy: str) -> Sequence[str]:
-    """The observation keys the actor of a tracker config reads."""
-    return ("bm",) if policy == "mlp" else ("proprio_hist", "ref_window")
+    """The observation keys the actor of network kind `policy` (TrackerNetConfig.policy) reads."""
+    from heracles_jax.networks import actor_obs_keys
+
+    return actor_obs_keys(policy)

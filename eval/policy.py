@@ -173,8 +173,8 @@ def export_untrained_tracker(path: str | pathlib.Path, policy: str = "ifsq", see
     written by the same export as train.tracker (tests and speed measurements: no training)."""
     from eval.observe import Observer, frames_to_rows, window_indices
     from heracles_jax import networks
-    from heracles_jax.motion import process
     from heracles_jax import normalizer as norm_lib
+    from heracles_jax.motion import process
     from train import tracker as tt
 
     cfg = tt.TrackerConfig.preset_config(preset, policy)

@@ -31,7 +31,7 @@ import mujoco
 import numpy as np
 
 from eval import heracles as hz
-from eval.observe import FRAME, Observer, frame_view, window_indices
+from eval.observe import FRAME, Observer, frame_view, obs_keys_needed, window_indices
 from eval.policy import Tracker, check_normalizer
 from eval.sets import ClipRef, PushConfig
 from heracles_jax import bodystate, metrics, robot
@@ -63,10 +63,10 @@ class Runner:
             if share.tracker is not tracker:
                 raise ValueError("Runner(share=...) needs a runner of the same Tracker object")
             observer = share.observer
-        if planner is not None and tracker.env_cfg.bm_obs and tracker.cfg.policy == "mlp":
-            raise ValueError("an MLP tracker reads the 'bm' observation, built from the library frame as in "
-                             "the MJX env: a generator would not change what it sees (Heracles = iFSQ + "
-                             "generator)")
+        if planner is not None and "bm" in obs_keys_needed(tracker.cfg.net.policy):
+            raise ValueError(f"a {tracker.cfg.policy} tracker reads the 'bm' observation, built from the library "
+                             "frame as in the MJX env: a generator would not change what it sees (Heracles = "
+                             "iFSQ + generator)")
         self.tracker = tracker
         self.planner = planner
         self.observer = Observer(tracker.env_cfg, mj_model) if observer is None else observer

@@ -48,6 +48,10 @@ SMOKE_GENERATOR_STEPS = 400
 # methods
 
 
+ROW_NAMES = {"ifsq": "iFSQ", "mlp": "MLP", "transformer": "Transformer", "vqvae": "VQ-VAE", "ifsq_bm": "iFSQ BM",
+             "ifsq_h": "iFSQ +H"}  # train.tracker --policy -> the paper's Tab. 4 row
+
+
 def _policy_kind(path: pathlib.Path) -> str:
     side = path.with_name(path.name + ".json")
     try:
@@ -66,7 +70,7 @@ def default_methods(ckpt_dir: str | pathlib.Path) -> list[MethodSpec]:
         out.append(MethodSpec("MLP", str(mlp)))
     if not trk.is_file():
         return out
-    out.append(MethodSpec("MLP" if _policy_kind(trk) == "mlp" else "iFSQ", str(trk)))
+    out.append(MethodSpec(ROW_NAMES.get(_policy_kind(trk), _policy_kind(trk)), str(trk)))
     gen = d / "generator" / "generator.msgpack"
     if gen.is_file():
         out.append(MethodSpec("Heracles", str(trk), str(gen)))
