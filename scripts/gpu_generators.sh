@@ -1,29 +1,36 @@
 #!/usr/bin/env bash
 # Generator runs for issue #12 on the GPU machine (run by gpu_session.sh's gen-bg stage, beside the tracker):
-# GEN_SET selects the runs; each writes to $HJ/gen_<tag> and is followed by the open-loop fidelity probe
-# on the held-out cache (on-reference measures only: no tracker rollouts on this machine).
-#   GEN_SET=main       small + time-to-target condition (the candidate to ship), gpu-size + condition
-#   GEN_SET=ablations  the Tab. 6 ablations of the candidate: w/o noisy-state, w/o kinematics weighting
+# GEN_SET selects the runs; each writes to $HJ/gen_<tag> and is followed by the open-loop fidelity table on
+# the held-out cache: the paper's sampler (t_start 0.9, noise) and two deterministic ones (ε = 0), on the
+# same starts, with the off-reference tracker states in data_cache/offref_states.npz when it was carried.
+#   GEN_SET=main   small + time-to-target condition (the candidate), and its control without it
+#   GEN_SET=more   gpu-size + condition (hypothesis b), the Tab. 6 ablations of the candidate
 set -u
 HJ=${HJ:-/tmp/hj}
 M=data_cache/train_real.npz
 T=data_cache/test_real.npz
+S=data_cache/offref_states.npz
 train() {  # tag, then train.generator arguments
   local tag=$1; shift
   echo "== gen_$tag: $*"
   python3 -m train.generator --motions "$M" --ckpt-every 0 --log-every 1000 --no-progress --out "$HJ/gen_$tag" "$@" \
-    || { echo "gen_$tag failed"; return; }
-  python3 -m eval.plan_fidelity --generator "$HJ/gen_$tag" --motions "$T" --out "$HJ/gen_$tag/fidelity" \
-    > "$HJ/gen_$tag/fidelity.log" 2>&1 || echo "fidelity gen_$tag: rc $? (1 = thresholds not met)"
-  cp "$HJ/gen_$tag"/fidelity/results.* "$HJ/gen_$tag/" 2>/dev/null
-  tail -n 2 "$HJ/gen_$tag/fidelity.log"
+    > "$HJ/gen_$tag.log" 2>&1 || { echo "gen_$tag failed"; tail -n 5 "$HJ/gen_$tag.log"; return; }
+  tail -n 2 "$HJ/gen_$tag.log"
+  local g="$HJ/gen_$tag" starts=()
+  [ -f "$S" ] && starts=(--starts-cache "$S")
+  python3 -m eval.fidelity_table --motions "$T" "${starts[@]}" --out "$g/fidelity" --row "paper sampler=$g" \
+    --row "t0.5 eps0=$g@t_start=0.5,noise_scale=0" --row "t0.3 eps0=$g@t_start=0.3,noise_scale=0" \
+    > "$g/fidelity.log" 2>&1 || echo "fidelity gen_$tag: rc $?"
+  cp "$g"/fidelity/*.md "$g"/fidelity/*.json "$g/" 2>/dev/null
+  tail -n 6 "$g/fidelity.log"
 }
 case ${GEN_SET:-main} in
   main)
-    train small_ct --preset small --cond-time --steps 30000 --batch-size 512
-    train gpu_ct --preset gpu --cond-time --steps 20000 --batch-size 256 ;;
-  ablations)
-    train small_ct_nonoise --preset small --cond-time --steps 30000 --batch-size 512 --no-noisy-state
-    train small_ct_nokin --preset small --cond-time --steps 30000 --batch-size 512 --no-kin-weighting ;;
+    train small_ct --preset small --cond-time --steps 100000 --batch-size 512
+    train small_base --preset small --steps 100000 --batch-size 512 ;;
+  more)
+    train gpu_ct --preset gpu --cond-time --steps 50000 --batch-size 256
+    train small_ct_nonoise --preset small --cond-time --steps 100000 --batch-size 512 --no-noisy-state
+    train small_ct_nokin --preset small --cond-time --steps 100000 --batch-size 512 --no-kin-weighting ;;
   *) echo "unknown GEN_SET ${GEN_SET}" ;;
 esac
