@@ -11,6 +11,7 @@
 #   DTYPE      tracker matmul dtype when it starts from $CONTINUE (default float32)
 #   TRACKER_FLAGS  more train.tracker flags when it starts from $CONTINUE (e.g. --critic-lr-fixed)
 #   GEN_ARGS   arguments of `train.generator` for the generator stage (an --out under $HJ)
+#   BENCH_VARIANTS  0: bench-train times only float32/TF32 (no exact-encoder and bf16 lines)
 #   GEN_SET    the generator runs of the gen-bg stage (scripts/gpu_generators.sh: main | ablations)
 #   GEN_LIMIT  seconds for gen-bg (runs beside the tracker on the same GPU, with its own memory share)
 #   FID_ARGS   arguments of `eval.plan_fidelity` for the fidelity stage
@@ -54,10 +55,12 @@ for stage in ${STAGES:-tracker}; do
       B=(--envs 16384 --impl "${IMPL:-warp}" --motions data_cache/train_real.npz --init-policy checkpoints/tracker)
       timeout "${BENCH_LIMIT:-220}" python3 -m train.bench "${B[@]}" --what raw env train --steps 20 \
         --dtype float32 > "$R/bench-train.log" 2>&1
-      timeout "${EXACT_LIMIT:-90}" python3 -m train.bench "${B[@]}" --what train --no-phases --dtype float32 \
-        --encoder-precision highest >> "$R/bench-train.log" 2>&1
-      timeout "${BF16_LIMIT:-90}" python3 -m train.bench "${B[@]}" --what train --no-phases --dtype bfloat16 \
-        >> "$R/bench-train.log" 2>&1
+      if [ "${BENCH_VARIANTS:-1}" = 1 ]; then
+        timeout "${EXACT_LIMIT:-90}" python3 -m train.bench "${B[@]}" --what train --no-phases --dtype float32 \
+          --encoder-precision highest >> "$R/bench-train.log" 2>&1
+        timeout "${BF16_LIMIT:-90}" python3 -m train.bench "${B[@]}" --what train --no-phases --dtype bfloat16 \
+          >> "$R/bench-train.log" 2>&1
+      fi
       grep '^{' "$R/bench-train.log" | tee -a "$R/bench.jsonl" ;;
     tracker)
       if [ -f "$HJ/tracker/config.json" ]; then args=(--resume "$HJ/tracker")
