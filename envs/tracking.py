@@ -148,9 +148,14 @@ class TrackingEnv:
 
     # ------------------------------------------------------------------ single-env reset / step
     def _reset_one(self, key, data, bin_probs, lib):
-        cfg = self.cfg
-        k_bin, k_dr, k_push, k_obs, k_next = jax.random.split(key, 5)
+        k_bin, *keys = jax.random.split(key, 5)
         b, idx = mlib.sample_start(lib, k_bin, bin_probs)
+        return self._start_at(keys, data, b, idx, lib)
+
+    def _start_at(self, keys, data, b, idx, lib):
+        """Reference-state initialization at library frame `idx` (start bin `b`)."""
+        cfg = self.cfg
+        k_dr, k_push, k_obs, k_next = keys
         frame = mlib.get_frame(lib, idx)
         data = data.replace(qpos=frame.qpos, qvel=frame.qvel, ctrl=frame.joint_pos)
         dr = randomize.sample(k_dr, cfg.randomization)
@@ -179,7 +184,7 @@ class TrackingEnv:
             root_angvel_b=jnp.zeros((L, 3)), ptr=jnp.zeros((), jnp.int32),
         )
 
-    def _step_one(self, data, info, action, lib):
+    def _step_one(self, data, info, action, lib, ext_kick):
         cfg, s = self.cfg, self.spec
         rc, tc = cfg.randomization, cfg.termination
         key, k_push, k_int, k_obs = jax.random.split(info["rng"], 4)
@@ -191,7 +196,7 @@ class TrackingEnv:
         steps = info["steps"] + 1
         # Pushes: a root velocity kick every 1–3 s.
         push = (steps >= info["next_push"]) & rc.push & rc.enabled
-        kick = jnp.where(push, randomize.push_kick(k_push, rc), 0.0)
+        kick = jnp.where(push, randomize.push_kick(k_push, rc), 0.0) + ext_kick
         data = data.replace(qvel=data.qvel.at[:6].add(kick))
         next_push = jnp.where(push, steps + randomize.push_interval(k_int, rc, self.control_dt), info["next_push"])
         # Reference frame for this step.
@@ -248,13 +253,30 @@ class TrackingEnv:
         return data, obs, reward, done.astype(jnp.float32), trunc.astype(jnp.float32), met, info
 
     # ------------------------------------------------------------------ batched API
-    def reset(self, key: jax.Array, bin_probs: jax.Array, params: EnvParams) -> State:
-        n = self.num_envs
-        lib = params.lib
+    def _blank_batch(self) -> mjx.Data:
         q0 = jnp.asarray(self.spec.default_qpos, jnp.float32)
-        data = jax.vmap(lambda _: sim.make_data(self.mx, q0, impl=self.cfg.impl, blank=self._blank))(jnp.arange(n))
-        keys = jax.random.split(key, n)
-        data, obs, info = jax.vmap(self._reset_one, in_axes=(0, 0, None, None))(keys, data, bin_probs, lib)
+        return jax.vmap(lambda _: sim.make_data(self.mx, q0, impl=self.cfg.impl, blank=self._blank))(
+            jnp.arange(self.num_envs))
+
+    def reset(self, key: jax.Array, bin_probs: jax.Array, params: EnvParams) -> State:
+        keys = jax.random.split(key, self.num_envs)
+        data, obs, info = jax.vmap(self._reset_one, in_axes=(0, 0, None, None))(
+            keys, self._blank_batch(), bin_probs, params.lib)
+        return self._initial_state(data, obs, info)
+
+    def reset_at(self, key: jax.Array, frame_idx: jax.Array, params: EnvParams) -> State:
+        """Every env starts at a given library frame (`frame_idx` (num_envs,) flat indices) instead of a
+        sampled bin: deterministic starts for evaluation. Auto-resets in `step` still sample bins."""
+        lib = params.lib
+        idx = jnp.asarray(frame_idx, jnp.int32)
+        b = jnp.searchsorted(lib.bin_start, idx, side="right").astype(jnp.int32) - 1
+        keys = jax.vmap(lambda k: list(jax.random.split(k, 5))[1:])(jax.random.split(key, self.num_envs))
+        data, obs, info = jax.vmap(self._start_at, in_axes=(0, 0, 0, 0, None))(
+            keys, self._blank_batch(), b, idx, lib)
+        return self._initial_state(data, obs, info)
+
+    def _initial_state(self, data, obs, info) -> State:
+        n = self.num_envs
         zeros = jnp.zeros(n)
         info.update(episode_bin=info["start_bin"], episode_score=zeros, episode_length=jnp.zeros(n, jnp.int32),
                     push_kick=jnp.zeros((n, 6)))
@@ -273,13 +295,18 @@ class TrackingEnv:
         ] + [f"track/{k}" for k in metrics.ERROR_KEYS]
         return {k: jnp.zeros(n) for k in names}
 
-    def step(self, state: State, action: jax.Array, bin_probs: jax.Array, params: EnvParams) -> State:
+    def step(self, state: State, action: jax.Array, bin_probs: jax.Array, params: EnvParams,
+             kick: jax.Array | None = None) -> State:
+        """One control step of every env. `kick` (num_envs, 6): an extra root-velocity kick (world linear,
+        body angular), added right after this step's physics with the training pushes (evaluation push
+        protocols)."""
         lib = params.lib
         n = action.shape[0]
+        kick = jnp.zeros((n, 6)) if kick is None else jnp.asarray(kick, jnp.float32)
         info = {k: v for k, v in state.info.items() if k not in ("episode_bin", "episode_score", "episode_length",
                                                                 "push_kick")}
-        data, obs, reward, done, trunc, met, info = jax.vmap(self._step_one, in_axes=(0, 0, 0, None))(
-            state.data, info, action, lib
+        data, obs, reward, done, trunc, met, info = jax.vmap(self._step_one, in_axes=(0, 0, 0, None, 0))(
+            state.data, info, action, lib, kick
         )
         # warp: share of the batch's contact pool used (1: full, contacts dropped; raise warp_contacts_per_env)
         met["contact_pool_use"] = jnp.broadcast_to(sim.contact_pool_use(data), (n,))
@@ -310,10 +337,9 @@ class TrackingEnv:
             raise ValueError(f"reference buffer length {buf.root_pos.shape[1]} != buffer_len {self.buffer_len}")
         info = {**state.info, "ref_buf": buf}
 
-        def window(d, b):
+        def window(qpos, b):  # qpos only: MJX-warp's Data has leaves without a per-env axis
             w = self._buffer_window(b, jnp.zeros((), jnp.int32))
-            q = self._robot(d).root_quat
-            return observations.reference_window(w, q, self.cfg.height_obs, self.cfg.anchor_frame)
+            return observations.reference_window(w, qpos[3:7], self.cfg.height_obs, self.cfg.anchor_frame)
 
-        obs = {**state.obs, "ref_window": jax.vmap(window)(state.data, buf)}
+        obs = {**state.obs, "ref_window": jax.vmap(window)(state.data.qpos, buf)}
         return state.replace(info=info, obs=obs)
