@@ -253,10 +253,15 @@ class TrackingEnv:
         return data, obs, reward, done.astype(jnp.float32), trunc.astype(jnp.float32), met, info
 
     # ------------------------------------------------------------------ batched API
-    def _blank_batch(self) -> mjx.Data:
+    def _blank_batch(self, forward: bool = True) -> mjx.Data:
+        """Data of every env at the default pose; `forward=False` skips the kinematics (the next physics
+        step computes them before integrating)."""
         q0 = jnp.asarray(self.spec.default_qpos, jnp.float32)
-        return jax.vmap(lambda _: sim.make_data(self.mx, q0, impl=self.cfg.impl, blank=self._blank))(
-            jnp.arange(self.num_envs))
+        if forward:
+            make = lambda _: sim.make_data(self.mx, q0, impl=self.cfg.impl, blank=self._blank)  # noqa: E731
+        else:
+            make = lambda _: self._blank.replace(qpos=q0, qvel=jnp.zeros(self.mx.nv), ctrl=q0[7:])  # noqa: E731
+        return jax.vmap(make)(jnp.arange(self.num_envs))
 
     def reset(self, key: jax.Array, bin_probs: jax.Array, params: EnvParams) -> State:
         keys = jax.random.split(key, self.num_envs)
@@ -266,13 +271,15 @@ class TrackingEnv:
 
     def reset_at(self, key: jax.Array, frame_idx: jax.Array, params: EnvParams) -> State:
         """Every env starts at a given library frame (`frame_idx` (num_envs,) flat indices) instead of a
-        sampled bin: deterministic starts for evaluation. Auto-resets in `step` still sample bins."""
+        sampled bin: deterministic starts for evaluation. Auto-resets in `step` still sample bins. Only
+        qpos/qvel/ctrl of the returned Data are set (no forward pass: a light program to compile); the first
+        `step` computes the kinematics, as every physics step does before integrating."""
         lib = params.lib
         idx = jnp.asarray(frame_idx, jnp.int32)
         b = jnp.searchsorted(lib.bin_start, idx, side="right").astype(jnp.int32) - 1
         keys = jax.vmap(lambda k: list(jax.random.split(k, 5))[1:])(jax.random.split(key, self.num_envs))
         data, obs, info = jax.vmap(self._start_at, in_axes=(0, 0, 0, 0, None))(
-            keys, self._blank_batch(), b, idx, lib)
+            keys, self._blank_batch(forward=False), b, idx, lib)
         return self._initial_state(data, obs, info)
 
     def _initial_state(self, data, obs, info) -> State:
