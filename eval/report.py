@@ -106,19 +106,23 @@ def robustness_table(aggs: Sequence[dict], set_name: str, methods: Sequence[str]
     return (f"### Robustness: CR (%) vs push size ({set_name} set)\n\n" + "\n".join(lines) + "\n")
 
 
-def speed_table(aggs: Sequence[dict], methods: Sequence[str]) -> str:
-    lines = ["| Method | motion simulated (s) | rollout wall time (s) | × real time per worker core |",
+SPEED_TITLE = "Evaluation speed (CPU MuJoCo + jitted JAX policy, compile excluded)"
+
+
+def speed_table(aggs: Sequence[dict], methods: Sequence[str], title: str = SPEED_TITLE,
+                unit: str = "× real time per worker core") -> str:
+    lines = [f"| Method | motion simulated (s) | rollout wall time (s) | {unit} |",
              "|---|---|---|---|"]
     for m in methods:
         rows = [a for a in aggs if a["method"] == m]
         sim, wall = sum(a["sim_s"] for a in rows), sum(a["wall_s"] for a in rows)
         lines.append(f"| {m} | {sim:.1f} | {wall:.2f} | {sim / wall if wall else float('nan'):.1f} |")
-    title = "### Evaluation speed (CPU MuJoCo + jitted JAX policy, compile excluded)\n\n"
-    return title + "\n".join(lines) + "\n"
+    return f"### {title}\n\n" + "\n".join(lines) + "\n"
 
 
 def markdown(aggs: Sequence[dict], methods: Sequence[str], baseline: str | None, header: str = "",
-             push_set: str = "full") -> str:
+             push_set: str = "full", speed: tuple[str, str] | None = None) -> str:
+    """`speed`: (title, unit) of the speed table (default: the CPU evaluator's)."""
     parts = [header] if header else []
     sets = list(dict.fromkeys(a["set"] for a in aggs))
     for s in sets:
@@ -128,7 +132,7 @@ def markdown(aggs: Sequence[dict], methods: Sequence[str], baseline: str | None,
     rt = robustness_table(aggs, push_set, methods)
     if rt:
         parts.append(rt)
-    parts.append(speed_table(aggs, methods))
+    parts.append(speed_table(aggs, methods, *(speed or ())))
     return "\n".join(parts)
 
 
@@ -189,13 +193,14 @@ def write_csv(path: str | pathlib.Path, results: Sequence[dict], aggs: Sequence[
 
 
 def write_all(out: str | pathlib.Path, results: Sequence[dict], methods: Sequence[str], baseline: str | None,
-              meta: dict, push_set: str = "full", header: str = "") -> dict[str, pathlib.Path]:
+              meta: dict, push_set: str = "full", header: str = "",
+              speed: tuple[str, str] | None = None) -> dict[str, pathlib.Path]:
     """results.md / results.json / results.csv (+ robustness.png) in `out`; returns the paths."""
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     aggs = aggregates(results)
     paths = {"md": out / "results.md", "json": out / "results.json", "csv": out / "results.csv"}
-    paths["md"].write_text(markdown(aggs, methods, baseline, header, push_set))
+    paths["md"].write_text(markdown(aggs, methods, baseline, header, push_set, speed))
     write_json(paths["json"], dict(meta=meta, methods=list(methods), baseline=baseline, aggregates=aggs,
                                    clips=list(results)))
     write_csv(paths["csv"], results, aggs)
