@@ -1,0 +1,160 @@
+"""CPU-vs-MJX agreement of the evaluator (issue #16): eval.mjx_eval (batched MJX envs) and eval.rollout (CPU
+MuJoCo) on the same synthetic windows, seeds, pushes and the shipped tracker give the same per-window CR
+within a tolerance and set CR within 2 points (Heracles: tests/test_mjx_eval_heracles.py). Windows are
+cut to 3 s and the early stop shortened to 0.5 s so pushes (1 m/s every 1 s) make some episodes stop.
+One compiled MJX program (reset + chunk) for the whole module."""
+
+import dataclasses
+import pathlib
+
+import numpy as np
+import pytest
+
+from eval import mjx_agreement, mjx_eval, mjx_rollout
+from eval.policy import MethodSpec, load_tracker
+from eval.rollout import RolloutConfig, Runner
+from eval.sets import PushConfig, build_sets, stable_seed
+from heracles_jax import metrics
+from heracles_jax.motion import default_library
+
+pytestmark = pytest.mark.slow
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TRACKER = str(ROOT / "checkpoints" / "tracker" / "policy.msgpack")
+FRAMES = 150
+CFG = mjx_eval.MJXEvalConfig(fall_seconds=0.5, push_sweep=(1.0,), push_interval=1.0, push_repeats=2)
+WINDOW_TOL = 0.12  # per-window CR (fraction): MJX (float32) and CPU MuJoCo (float64) trajectories drift
+SET_TOL = 0.02  # set CR: 2 points (issue #16)
+
+
+def short_sets(names=("full", "discretized")) -> dict:
+    """The synthetic corpus' evaluation sets, every window cut to its first FRAMES frames."""
+    lib, meta = default_library()
+    full = build_sets(lib, meta, list(names))
+    return {k: [dataclasses.replace(c, frames=c.frames[:FRAMES], win=c.win[:FRAMES]) for c in v]
+            for k, v in full.items()}
+
+
+@pytest.fixture(scope="module")
+def sets():
+    return short_sets()
+
+
+@pytest.fixture(scope="module")
+def tracker():
+    return load_tracker(TRACKER)
+
+
+def _cpu(runner: Runner, jobs) -> list[dict]:
+    out = []
+    for j in jobs:
+        if j.repeat:
+            continue
+        cfg = RolloutConfig(fall_seconds=CFG.fall_seconds, push=PushConfig(j.push, CFG.push_interval))
+        r = runner.run(j.clip, cfg, seed=j.seed)
+        out.append(dict(r, set=j.set_name, push=j.push, method="m"))
+    return out
+
+
+def _mjx(sets, tracker, generator=None, num_envs=None) -> tuple[list, list[dict]]:
+    jobs = mjx_eval.make_jobs(sets, CFG)
+    runner = mjx_rollout.BatchRunner(tracker, num_envs or len(jobs), "jax", generator)
+    res, _ = mjx_eval.evaluate_method(MethodSpec("m", TRACKER), sets, jobs, CFG, runner=runner,
+                                      keep_arrays=True, log=lambda *a: None)
+    return jobs, res
+
+
+@pytest.fixture(scope="module")
+def tracker_runs(sets, tracker):
+    jobs, mjx = _mjx(sets, tracker)
+    return jobs, mjx, _cpu(Runner(tracker), jobs)
+
+
+def _check_agreement(cpu, mjx):
+    rows = mjx_agreement.compare(cpu, mjx, window_tol=100 * WINDOW_TOL)
+    print("\n" + mjx_agreement.table(rows, 100 * WINDOW_TOL))
+    assert {(r["set"], r["push"]) for r in rows} == {("full", 0.0), ("discretized", 0.0), ("full", 1.0)}
+    for r in rows:
+        assert abs(r["delta"]) <= 100 * SET_TOL, r
+        assert r["windows_over_tol"] == 0, r
+    return rows
+
+
+def test_tracker_cr_agrees(tracker_runs):
+    jobs, mjx, cpu = tracker_runs
+    rows = _check_agreement(cpu, mjx)
+    pushed = next(r for r in rows if r["push"] == 1.0)
+    assert pushed["cr_cpu"] < 95 and pushed["stopped_cpu"] > 0  # the pushes matter: some episodes stop
+
+
+def test_tracker_frames_and_stops_agree(tracker_runs):
+    jobs, mjx, cpu = tracker_runs
+    mine = [r for r in mjx if not r["repeat"]]
+    for a, b in zip(cpu, mine):
+        assert (a["clip"], a["set"], a["push"]) == (b["clip"], b["set"], b["push"])
+        assert a["pushes"] == b["pushes"] and a["frames"] == b["frames"]
+        ea, eb = a["errors"][:25], b["errors"][:25]  # the first 0.5 s: the same trajectory to float32 drift
+        np.testing.assert_allclose(ea[:, :3], eb[:, :3], atol=0.03, err_msg=a["clip"])
+        np.testing.assert_array_equal(ea[:, 4], eb[:, 4])
+    same_stop = np.mean([a["stopped"] == b["stopped"] for a, b in zip(cpu, mine)])
+    assert same_stop >= 0.8
+
+
+def test_push_repeats_draw_new_directions(tracker_runs, sets):
+    jobs, mjx, _ = tracker_runs
+    reps = [j for j in jobs if j.repeat == 1]
+    assert len(reps) == len(sets["full"])
+    j = reps[0]
+    assert j.seed == stable_seed(CFG.seed, "full", j.clip.name, 1.0, 1)
+    k0 = PushConfig(1.0, 1.0).kicks(FRAMES, 0.02, stable_seed(CFG.seed, "full", j.clip.name, 1.0))
+    k1 = PushConfig(1.0, 1.0).kicks(FRAMES, 0.02, j.seed)
+    assert sorted(k0) == sorted(k1) == [50, 100] and not np.allclose(k0[50], k1[50])
+    agg = metrics.aggregate([r for r in mjx if r["push"] == 1.0])
+    assert agg["clips"] == 2 * len(sets["full"])
+
+
+# ---------------------------------------------------------------------------------------------------------
+# no compile
+
+
+def test_stop_frames_rule():
+    """The CPU evaluator's rule: stop after frame f with > fall_frames consecutive failures (f + 1 simulated),
+    a non-finite frame u ends the rollout before it, frames past a window's length are ignored."""
+    T, n = 12, 4
+    c = np.ones((T, n), bool)
+    c[3:, 0] = False  # env 0 fails from frame 3: run > 2 at frame 5 -> 6 simulated
+    c[3:5, 1] = False  # env 1: a short failure only
+    nf = np.zeros((T, n))
+    nf[4, 2] = 1  # env 2: unstable at frame 4 -> 4 simulated
+    c[8:, 3] = False  # env 3: fails after its 8-frame window
+    sim, stopped, unstable, decided = mjx_rollout.stop_frames(c, nf, np.array([12, 12, 12, 8]), 7, 2)
+    assert sim.tolist() == [6, 12, 4, 8]
+    assert stopped.tolist() == [True, False, True, False]
+    assert unstable.tolist() == [False, False, True, False]
+    assert decided.tolist() == [True, False, True, False]
+
+
+def test_seeds_match_cpu_jobs(sets):
+    from eval import sim2sim
+
+    m = MethodSpec("m", TRACKER)
+    cpu = sim2sim.make_jobs([m], sets, RolloutConfig(), [1.0], "full", 1.0, CFG.seed)
+    mine = mjx_eval.make_jobs(sets, CFG)
+    key = lambda j: (j.set_name, j.clip.name, j.rollout.push.magnitude)  # noqa: E731
+    assert {key(j): j.seed for j in cpu} == {(j.set_name, j.clip.name, j.push): j.seed for j in mine
+                                             if not j.repeat}
+
+
+def test_env_config_and_impl_route(tracker):
+    cfg = mjx_rollout.eval_env_config(tracker.env_cfg, "warp")
+    assert cfg.impl == "warp" and not cfg.randomization.enabled and cfg.noise.scale == 0.0
+    assert cfg.termination.root_height == float("inf") and cfg.max_episode_steps >= 2**30
+    from heracles_jax import mjx_warp
+
+    if not mjx_warp.warp_available():
+        with pytest.raises(mjx_warp.WarpUnavailableError):
+            mjx_rollout.BatchRunner(tracker, 2, "warp")
+
+
+def test_cli_bad_input():
+    with pytest.raises(SystemExit):
+        mjx_eval.main(["--envs", "0", "--method", f"m={TRACKER}", "--quiet"])
