@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 import pathlib
 import time
 from collections.abc import Mapping, Sequence
@@ -73,7 +74,8 @@ class TensorBoardLog:
 
 
 class CsvLog:
-    """Append-only CSV of scalars; the header is fixed by the first row (later new keys are ignored).
+    """Append-only CSV of scalars; the header comes from the first row and widens when a later row brings
+    new keys (earlier rows read NaN there).
     With `tensorboard` (default) every row also goes to a TensorBoardLog in the CSV's folder."""
 
     def __init__(self, path: str | pathlib.Path, resume: bool = False, tensorboard: bool = True):
@@ -91,6 +93,8 @@ class CsvLog:
         new = self.keys is None
         if new:
             self.keys = list(scalars)
+        elif any(k not in self.keys for k in scalars):
+            self._widen([k for k in scalars if k not in self.keys])
         values = [scalars.get(k, math.nan) for k in self.keys]
         with self.path.open("a", newline="") as f:
             w = csv.writer(f)
@@ -99,6 +103,19 @@ class CsvLog:
             w.writerow(values)
         if self.tb is not None:
             self.tb.write(dict(zip(self.keys, values)))
+
+    def _widen(self, extra: list[str]) -> None:
+        """New keys (e.g. a metric added to a run that is continued): extend the header, earlier rows get
+        NaN there (rewritten atomically)."""
+        with self.path.open() as f:
+            rows = list(csv.reader(f))
+        self.keys = self.keys + extra
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with tmp.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(self.keys)
+            w.writerows(r + ["nan"] * len(extra) for r in rows[1:])
+        os.replace(tmp, self.path)
 
     def truncate(self, key: str, upto: float) -> dict[str, float]:
         """Drop the rows whose `key` is above `upto` (logged after the checkpoint a run resumes from) and

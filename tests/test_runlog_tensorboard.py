@@ -40,9 +40,9 @@ def test_resume_purges_steps_after_the_checkpoint(tmp_path):
     log = runlog.CsvLog(tmp_path / "metrics.csv", resume=True)
     assert log.truncate("iteration", 3)["iteration"] == 3.0  # checkpoint at 3: rows 4, 5 are dropped
     for it in (4, 5, 6):
-        log.write({"iteration": it, "loss": 10.0 * it, "extra": 1.0})  # new keys stay out (as in the CSV)
+        log.write({"iteration": it, "loss": 10.0 * it, "extra": 1.0})  # a new key joins (as in the CSV)
     tb = _scalars(tmp_path)
-    assert sorted(tb) == ["iteration", "loss"]
+    assert sorted(tb) == ["extra", "iteration", "loss"]
     assert tb["loss"] == [(1, 1.0), (2, 2.0), (3, 3.0), (4, 40.0), (5, 50.0), (6, 60.0)]
     np.testing.assert_allclose(log.read()["loss"], [1, 2, 3, 40, 50, 60])
 
