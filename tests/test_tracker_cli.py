@@ -141,3 +141,28 @@ def test_continue_refuses_another_config(tmp_path, monkeypatch):
     other = dataclasses.replace(a.cfg, ppo=dataclasses.replace(a.cfg.ppo, entropy_coef=0.01), iterations=3)
     with pytest.raises(tree_file.TreeFileError, match="ppo.entropy_coef"):
         tracker.train(other, tmp_path / "next", quiet=True, continue_from=src)
+
+
+def test_shipped_learner_state_is_whole_and_matches_the_deploy_file():
+    # checkpoints/tracker is continued by `--continue`: its parts must pass the manifest's sha256 check and
+    # hold the very actor and normalizer of the shipped policy.msgpack
+    import pathlib
+
+    import flax.serialization
+
+    from heracles_jax import tree_file
+
+    d = pathlib.Path(__file__).resolve().parents[1] / "checkpoints" / "tracker"
+    manifest = tree_file.read_manifest(d, tracker.LEARNER)
+    assert all(p["bytes"] <= tree_file.MAX_PART_BYTES for p in manifest["parts"])
+    state = flax.serialization.msgpack_restore(tree_file._read_blob(d, manifest))
+    params, normalizer, conf = checkpoint.load_policy(d / "policy.msgpack")
+    flat_l = jax.tree_util.tree_leaves_with_path(state["actor_params"])
+    flat_p = jax.tree.leaves(params)
+    assert len(flat_l) == len(flat_p) > 0
+    for (path, a), b in zip(flat_l, flat_p):
+        np.testing.assert_array_equal(a, b, err_msg=jax.tree_util.keystr(path))
+    np.testing.assert_array_equal(state["normalizer"]["count"], normalizer.count)
+    assert int(state["iteration"]) == manifest["extra"]["iteration"]
+    assert tracker.config_from_dict(manifest["config"]).net == tracker.config_from_dict(
+        json.loads((d / "config.json").read_text())).net
