@@ -153,6 +153,15 @@ def default_cache_dir() -> str:
     return str(REPO_ROOT / ".cache" / "jax")
 
 
+def cli_start(quiet: bool):
+    """The evaluators' common start: JAX's persistent compile cache on, and the log function."""
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", default_cache_dir())
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return (lambda *a, **k: None) if quiet else (lambda *a, **k: print(*a, **k, flush=True))
+
+
 def print_progress(done: int, total: int, res: dict) -> None:
     status = "fell" if res.get("stopped") else "ok"
     speed = res["sim_s"] / max(res["wall_s"], 1e-9)

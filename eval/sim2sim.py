@@ -247,12 +247,8 @@ def speed(methods: Sequence[MethodSpec], sets: dict, seconds: float, seed: int, 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    log = (lambda *a, **k: None) if args.quiet else (lambda *a, **k: print(*a, **k, flush=True))
     t_start = time.perf_counter()
-    import jax
-
-    jax.config.update("jax_compilation_cache_dir", parallel.default_cache_dir())
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    log = parallel.cli_start(args.quiet)
     from heracles_jax.motion import load_motions
 
     methods, source = resolve_methods(args, log)
