@@ -1,0 +1,104 @@
+"""The training campaign's held-out curve (issue #13): CR against env steps, one row per evaluated increment.
+
+    python -m eval.campaign --results runs/eval/results.json --method "iFSQ 1301" \
+        --tracker checkpoints/tracker --csv checkpoints/tracker/campaign.csv
+
+appends the method's full-set and fall-and-recovery CR, E_joint and the pushed CRs of a `eval.sim2sim`
+results.json, with the tracker's env steps (from its learner.json, else --env-steps), to the CSV (a row of
+the same env steps is replaced) and redraws `<csv>.png`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import pathlib
+import sys
+from collections.abc import Sequence
+
+from heracles_jax import cli
+
+FIELDS = ("env_steps", "iteration", "method", "full_cr", "fall_recovery_cr", "discretized_cr", "full_joint_err",
+          "push_0.5_cr", "push_1_cr", "push_1.5_cr", "corpus", "note")
+
+
+def row_of(results: dict, method: str) -> dict[str, object]:
+    """The campaign row of `method` in an eval.sim2sim results.json (CRs in %)."""
+    if method not in results["methods"]:
+        raise ValueError(f"method {method!r} not in the results (have {results['methods']})")
+    agg = {(a["set"], float(a["push"])): a for a in results["aggregates"] if a["method"] == method}
+
+    def cr(set_name: str, push: float = 0.0) -> float:
+        a = agg.get((set_name, push))
+        return round(100.0 * a["cr"], 2) if a else float("nan")
+
+    full = agg.get(("full", 0.0))
+    return {"method": method, "full_cr": cr("full"), "fall_recovery_cr": cr("fall_recovery"),
+            "discretized_cr": cr("discretized"), "full_joint_err": round(full["joint_err"], 4) if full else "",
+            "push_0.5_cr": cr("full", 0.5), "push_1_cr": cr("full", 1.0), "push_1.5_cr": cr("full", 1.5),
+            "corpus": results["meta"].get("corpus", "")}
+
+
+def append(csv_path: pathlib.Path, row: dict[str, object]) -> list[dict[str, str]]:
+    rows = list(csv.DictReader(csv_path.open())) if csv_path.is_file() else []
+    rows = [r for r in rows if int(float(r["env_steps"])) != int(row["env_steps"])] + [
+        {k: str(row.get(k, "")) for k in FIELDS}]
+    rows.sort(key=lambda r: float(r["env_steps"]))
+    with csv_path.open("w", newline="") as f:
+        w = csv.DictWriter(f, FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+    return rows
+
+
+def plot(rows: Sequence[dict[str, str]], png: pathlib.Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = [float(r["env_steps"]) / 1e6 for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for key, label in (("full_cr", "full set"), ("fall_recovery_cr", "fall-and-recovery"),
+                       ("discretized_cr", "discretized"), ("push_1_cr", "full set, push 1 m/s")):
+        ax.plot(x, [float(r[key]) for r in rows], "o-", label=label)
+    ax.set_xlabel("env steps (M)")
+    ax.set_ylabel("held-out CR (%)")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("iFSQ tracker: held-out completion rate vs training")
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--results", required=True, help="an eval.sim2sim results.json")
+    p.add_argument("--method", required=True, help="the row of the tracker in that results.json")
+    p.add_argument("--tracker", default=None, help="tracker folder whose learner.json gives the env steps")
+    p.add_argument("--env-steps", type=int, default=None)
+    p.add_argument("--iteration", type=int, default=None)
+    p.add_argument("--note", default="")
+    p.add_argument("--csv", default="checkpoints/tracker/campaign.csv")
+    a = p.parse_args(argv)
+    steps, it = a.env_steps, a.iteration
+    if a.tracker:
+        extra = json.loads((pathlib.Path(a.tracker) / "learner.json").read_text())["extra"]
+        steps, it = extra["env_steps"], extra["iteration"]
+    if steps is None:
+        p.error("give --tracker (with a learner.json) or --env-steps")
+    with cli.bad_input((ValueError, KeyError, OSError)):
+        row = dict(row_of(json.loads(pathlib.Path(a.results).read_text()), a.method), env_steps=steps,
+                   iteration=it if it is not None else "", note=a.note)
+    csv_path = pathlib.Path(a.csv)
+    rows = append(csv_path, row)
+    plot(rows, csv_path.with_suffix(".png"))
+    print(f"{csv_path}: {len(rows)} rows; plot {csv_path.with_suffix('.png')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(cli.run(main))
