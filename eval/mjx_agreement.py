@@ -2,8 +2,9 @@
 `python -m eval.mjx_agreement CPU/results.json MJX/results.json` (eval.sim2sim vs eval.mjx_eval outputs).
 
 Per (set, push, method): the aggregate CR of each evaluator and their difference (points), and over the
-rollouts both ran (matched by clip name; MJX repeats > 0 have no CPU counterpart and are left out) the
-mean and max |ΔCR| per window and how many windows differ by more than `--window-tol` points.
+rollouts both ran (matched by clip name and push repeat: eval.sim2sim's rollouts are repeat 0; MJX repeats
+without a CPU counterpart are left out) the mean and max |ΔCR| per window and how many windows differ by
+more than `--window-tol` points.
 """
 
 from __future__ import annotations
@@ -24,10 +25,10 @@ def _clips(path: str | pathlib.Path) -> list[dict]:
 def compare(cpu: Sequence[dict], mjx: Sequence[dict], window_tol: float = 5.0) -> list[dict]:
     """One row per (set, push, method) present in both: CR (%) of each, ΔCR, per-window |ΔCR| stats."""
     key = lambda r: (r["set"], float(r["push"]), r["method"])  # noqa: E731
-    a = {(key(r), r["clip"]): r for r in cpu}
-    b = {(key(r), r["clip"]): r for r in mjx if not r.get("repeat", 0)}
+    a = {(key(r), r["clip"], r.get("repeat", 0)): r for r in cpu}
+    b = {(key(r), r["clip"], r.get("repeat", 0)): r for r in mjx}
     rows = []
-    for g in dict.fromkeys(k for k, _ in a):
+    for g in dict.fromkeys(k[0] for k in a):
         pairs = [(a[k], b[k]) for k in a if k[0] == g and k in b]
         if not pairs:
             continue

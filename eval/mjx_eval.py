@@ -135,8 +135,9 @@ def evaluate_method(method: MethodSpec, sets: dict[str, list[ClipRef]], jobs: Se
     push = {m: PushConfig(magnitude=m, interval_s=cfg.push_interval) for m in {j.push for j in jobs}}
     out, wall_run, steps, compile_s = [], 0.0, 0, 0.0
     N = runner.num_envs
+    order = sorted(range(len(jobs)), key=lambda i: -jobs[i].clip.length)  # similar lengths share a batch
     for b0 in range(0, len(jobs), N):
-        chunk = list(jobs[b0: b0 + N])
+        chunk = [jobs[i] for i in order[b0: b0 + N]]
         kicks = [push[j.push].kicks(j.clip.length, runner.control_dt, j.seed) for j in chunk]
         env_jobs = [mjx_rollout.EnvJob(j.clip_index, j.seed, k) for j, k in zip(chunk, kicks)]
         batch = runner.make_batch(params.lib, env_jobs)
@@ -152,6 +153,7 @@ def evaluate_method(method: MethodSpec, sets: dict[str, list[ClipRef]], jobs: Se
                                dt / len(chunk), keep_arrays))
         log(f"  {method.name}: {min(b0 + N, len(jobs))}/{len(jobs)} rollouts ({dt:.1f} s, "
             f"{N * (err.shape[0] - 1) / dt:.0f} env steps/s)")
+    out = [r for _, r in sorted(zip(order, out), key=lambda x: x[0])]  # back in job order
     for r in out:
         r["method"] = method.name
         r["setup_s"] = compile_s
@@ -215,16 +217,12 @@ def _methods(args: argparse.Namespace) -> tuple[list[MethodSpec], str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    log = (lambda *a, **k: None) if args.quiet else (lambda *a, **k: print(*a, **k, flush=True))
     t_start = time.perf_counter()
-    import jax
-
     from eval import parallel, report
     from eval.sets import build_sets
     from heracles_jax.motion import load_motions
 
-    jax.config.update("jax_compilation_cache_dir", parallel.default_cache_dir())
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    log = parallel.cli_start(args.quiet)
     if args.envs < 1 or args.push_repeats < 1 or args.chunk_steps < 1:
         raise SystemExit("error: --envs, --push-repeats and --chunk-steps must be >= 1")
     methods, source = _methods(args)

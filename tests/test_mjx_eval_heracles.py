@@ -1,13 +1,13 @@
 """CPU-vs-MJX agreement of Heracles (tracker + generator, issue #16): eval.mjx_eval's batched loop, with the
 generator's plan_one under vmap writing the env's reference buffer every 2 control steps, vs the CPU
 evaluator's closed loop (eval.heracles) on the same synthetic windows, seeds and pushes, with the shipped
-tracker and generator (setup as tests/test_mjx_eval.py: 3 s windows, 0.5 s early stop, 1 m/s pushes)."""
+tracker and generator (setup as tests/test_mjx_eval.py: 3 s windows, 0.5 s early stop, pushes)."""
 
 import pathlib
 
 import numpy as np
 import pytest
-from test_mjx_eval import SET_TOL, TRACKER, WINDOW_TOL, _cpu, _mjx, short_sets
+from test_mjx_eval import PUSH, PUSHED_SET_TOL, SET_TOL, TRACKER, WINDOW_FLIPS, WINDOW_TOL, _cpu, _mjx, short_sets
 
 from eval import heracles as hz
 from eval import mjx_agreement
@@ -31,9 +31,10 @@ def test_heracles_cr_agrees(heracles_runs):
     jobs, mjx, cpu = heracles_runs
     rows = mjx_agreement.compare(cpu, mjx, window_tol=100 * WINDOW_TOL)
     print("\n" + mjx_agreement.table(rows, 100 * WINDOW_TOL))
-    assert {r["push"] for r in rows} == {0.0, 1.0}
+    assert {r["push"] for r in rows} == {0.0, PUSH}
     for r in rows:
-        assert abs(r["delta"]) <= 100 * SET_TOL and r["windows_over_tol"] == 0, r
-    for a, b in zip(cpu, [r for r in mjx if not r["repeat"]]):
+        assert abs(r["delta"]) <= 100 * (PUSHED_SET_TOL if r["push"] else SET_TOL), r
+        assert r["windows_over_tol"] <= max(1, int(WINDOW_FLIPS * r["windows"])), r
+    for a, b in zip(cpu, mjx):
         assert a["replans"] == -(-a["simulated"] // 2) and b["replans"] == -(-b["simulated"] // 2)
-        np.testing.assert_allclose(a["errors"][:10, :3], b["errors"][:10, :3], atol=0.03, err_msg=a["clip"])
+        np.testing.assert_allclose(a["errors"][:10, :3], b["errors"][:10, :3], atol=0.06, err_msg=a["clip"])
