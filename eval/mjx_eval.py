@@ -35,7 +35,7 @@ from collections.abc import Sequence  # noqa: E402
 from typing import Any  # noqa: E402
 
 from eval.policy import MethodSpec  # noqa: E402
-from eval.sets import SET_NAMES, ClipRef, PushConfig, stable_seed  # noqa: E402
+from eval.sets import ClipRef, PushConfig, add_protocol_args, stable_seed  # noqa: E402
 from heracles_jax import cli, metrics  # noqa: E402
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -173,24 +173,9 @@ def evaluate_method(method: MethodSpec, sets: dict[str, list[ClipRef]], jobs: Se
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m eval.mjx_eval", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
-    p.add_argument("--method", action="append", default=[], metavar="NAME=TRACKER[+GEN][@k=v]",
-                   help="a method to evaluate (repeatable); default: the checkpoints in --checkpoints")
-    p.add_argument("--checkpoints", default=str(REPO_ROOT / "checkpoints"), help="shipped checkpoints folder")
-    p.add_argument("--motions", nargs="*", default=None, help="motion files/folders or a library cache "
-                   "(default: the synthetic corpus)")
-    p.add_argument("--sets", nargs="+", default=list(SET_NAMES), choices=SET_NAMES)
-    p.add_argument("--max-seconds", type=float, default=20.0, help="rollout windows of at most this long")
-    p.add_argument("--hold-seconds", type=float, default=0.5, help="hold time of the discretized variant")
-    p.add_argument("--max-clips", type=int, default=None, help="at most this many clips per set")
-    p.add_argument("--push-sweep", nargs="*", type=float, default=[0.5, 1.0, 1.5],
-                   help="push sizes (m/s) for the CR-vs-push curve (0 = the unpushed set; none: no sweep)")
+    add_protocol_args(p, sweep_help="push sizes (m/s) for the CR-vs-push curve")
     p.add_argument("--push-repeats", type=int, default=1,
                    help="rollouts per push-set window and push size (each with its own push directions)")
-    p.add_argument("--push-interval", type=float, default=2.0, help="seconds between pushes")
-    p.add_argument("--push-set", default="full", choices=SET_NAMES, help="set the push sweep runs on")
-    p.add_argument("--fall-seconds", type=float, default=2.0,
-                   help="stop an episode after this long continuously not completed (inf: never)")
-    p.add_argument("--baseline", default=None, help="method the relative changes refer to (default: first)")
     p.add_argument("--envs", type=int, default=64, help="rollouts per batch (MJX envs)")
     p.add_argument("--impl", default="jax", choices=("jax", "warp"), help="MJX backend")
     p.add_argument("--chunk-steps", type=int, default=50, help="control steps per jitted call")

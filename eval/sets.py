@@ -115,3 +115,27 @@ def build_sets(lib: MotionLibrary, meta: LibraryMeta, names: Sequence[str] = SET
         except ValueError:  # no ground-to-standing transition in this library
             out["fall_recovery"] = []
     return {n: out[n] for n in names}
+
+
+def add_protocol_args(p, sweep_help: str = "push sizes (m/s) for the robustness curve") -> None:
+    """The evaluation-protocol flags shared by eval.sim2sim and eval.mjx_eval (one definition, so the two
+    evaluators cannot drift apart): methods, corpus, sets, windows, pushes, early stop, baseline."""
+    import pathlib
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    p.add_argument("--method", action="append", default=[], metavar="NAME=TRACKER[+GEN][@k=v]",
+                   help="a method to evaluate (repeatable); default: the checkpoints in --checkpoints")
+    p.add_argument("--checkpoints", default=str(root / "checkpoints"), help="shipped checkpoints folder")
+    p.add_argument("--motions", nargs="*", default=None, help="motion files/folders or a library cache "
+                   "(default: the synthetic corpus)")
+    p.add_argument("--sets", nargs="+", default=list(SET_NAMES), choices=SET_NAMES)
+    p.add_argument("--max-seconds", type=float, default=20.0, help="rollout windows of at most this long")
+    p.add_argument("--hold-seconds", type=float, default=0.5, help="hold time of the discretized variant")
+    p.add_argument("--max-clips", type=int, default=None, help="at most this many clips per set")
+    p.add_argument("--push-sweep", nargs="*", type=float, default=[0.5, 1.0, 1.5],
+                   help=f"{sweep_help} (0 = the unpushed set; none: no sweep)")
+    p.add_argument("--push-interval", type=float, default=2.0, help="seconds between pushes")
+    p.add_argument("--push-set", default="full", choices=SET_NAMES, help="set the push sweep runs on")
+    p.add_argument("--fall-seconds", type=float, default=2.0,
+                   help="stop an episode after this long continuously not completed (inf: never)")
+    p.add_argument("--baseline", default=None, help="method the relative changes refer to (default: first)")

@@ -36,7 +36,7 @@ from collections.abc import Sequence  # noqa: E402
 from eval import parallel  # noqa: E402
 from eval.policy import MethodSpec, parse_method, tracker_file  # noqa: E402
 from eval.rollout import RolloutConfig  # noqa: E402
-from eval.sets import SET_NAMES, PushConfig, build_sets, stable_seed  # noqa: E402
+from eval.sets import PushConfig, add_protocol_args, build_sets, stable_seed  # noqa: E402
 from heracles_jax import cli  # noqa: E402
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -178,26 +178,11 @@ def make_jobs(methods: Sequence[MethodSpec], sets: dict, rollout: RolloutConfig,
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m eval.sim2sim", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
-    p.add_argument("--method", action="append", default=[], metavar="NAME=TRACKER[+GEN][@k=v]",
-                   help="a method to evaluate (repeatable); default: the checkpoints in --checkpoints")
-    p.add_argument("--checkpoints", default=str(REPO_ROOT / "checkpoints"), help="shipped checkpoints folder")
+    add_protocol_args(p)
     p.add_argument("--runs", default=str(REPO_ROOT / "runs"), help="where smoke checkpoints are trained")
     p.add_argument("--no-train", action="store_true", help="fail instead of training smoke checkpoints")
     p.add_argument("--smoke-iterations", type=int, default=SMOKE_TRACKER_ITERATIONS)
     p.add_argument("--smoke-generator-steps", type=int, default=SMOKE_GENERATOR_STEPS)
-    p.add_argument("--motions", nargs="*", default=None, help="motion files/folders or a library cache "
-                   "(default: the synthetic corpus)")
-    p.add_argument("--sets", nargs="+", default=list(SET_NAMES), choices=SET_NAMES)
-    p.add_argument("--max-seconds", type=float, default=20.0, help="rollout windows of at most this long")
-    p.add_argument("--hold-seconds", type=float, default=0.5, help="hold time of the discretized variant")
-    p.add_argument("--max-clips", type=int, default=None, help="at most this many clips per set")
-    p.add_argument("--push-sweep", nargs="*", type=float, default=[0.5, 1.0, 1.5],
-                   help="push sizes (m/s) for the robustness curve (0 = the unpushed set; none: no sweep)")
-    p.add_argument("--push-interval", type=float, default=2.0, help="seconds between pushes")
-    p.add_argument("--push-set", default="full", choices=SET_NAMES, help="set the push sweep runs on")
-    p.add_argument("--fall-seconds", type=float, default=2.0,
-                   help="stop an episode after this long continuously not completed (inf: never)")
-    p.add_argument("--baseline", default=None, help="method the relative changes refer to (default: first)")
     p.add_argument("--workers", type=int, default=max(1, min(os.cpu_count() or 1, 8)),
                    help="parallel worker processes (spawn); 1 runs in this process")
     p.add_argument("--seed", type=int, default=0)
