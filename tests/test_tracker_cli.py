@@ -166,3 +166,29 @@ def test_shipped_learner_state_is_whole_and_matches_the_deploy_file():
     assert int(state["iteration"]) == manifest["extra"]["iteration"]
     assert tracker.config_from_dict(manifest["config"]).net == tracker.config_from_dict(
         json.loads((d / "config.json").read_text())).net
+
+
+def test_continue_from_a_deploy_only_folder_warm_starts_the_actor(tmp_path, monkeypatch):
+    # a folder with policy.msgpack but no learner state: actor and normalizer come from the deploy file,
+    # the critic and optimizers restart from init, the iteration count goes on from metrics.csv
+    monkeypatch.setattr(tracker, "build", _toy_build)
+    src = tmp_path / "src"
+    a = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "3", "--out", str(src)])
+    src_ts = tracker.train(dataclasses.replace(a.cfg, log_every=1), src, quiet=True)
+    for f in src.glob(f"{tracker.LEARNER}.*"):
+        f.unlink()
+    _, init_fn, *_ = _toy_build(a.cfg)[1:]
+    ts, it0 = tracker.warm_start_from_policy(a.cfg, init_fn, src)
+    fresh = init_fn(jax.random.fold_in(jax.random.PRNGKey(a.cfg.seed), 3))
+    assert it0 == 3 and int(ts.iteration) == 3
+    for x, y in zip(jax.tree.leaves(jax.device_get(src_ts.actor_params)),
+                    jax.tree.leaves(jax.device_get(ts.actor_params))):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(jax.device_get(src_ts.normalizer.count), jax.device_get(ts.normalizer.count))
+    for x, y in zip(jax.tree.leaves(jax.device_get(fresh.critic_params)),
+                    jax.tree.leaves(jax.device_get(ts.critic_params))):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(*(np.asarray(jax.tree.leaves(t.actor_params)[0]) for t in (fresh, ts)))
+    (src / "policy.msgpack").unlink()
+    with pytest.raises(SystemExit, match="neither learner.json nor policy.msgpack"):
+        tracker.warm_start_from_policy(a.cfg, init_fn, src)

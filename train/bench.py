@@ -61,7 +61,7 @@ def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "flo
     env, _, init_fn, iteration_fn, actor, _, *phase_fns = tracker.build(cfg, phases=phases)
     usage = tracker.code_usage_fn(actor, cfg)
     if init_policy:
-        ts0, _ = tracker._warm_start_from_policy(cfg, init_fn, pathlib.Path(init_policy))
+        ts0, _ = tracker.warm_start_from_policy(cfg, init_fn, pathlib.Path(init_policy))
     else:
         ts0 = init_fn(jax.random.PRNGKey(0))
     state = {"ts": ts0}

@@ -154,7 +154,7 @@ def _start_state(cfg: TrackerConfig, conf: dict, init_fn, ckpt_dir: pathlib.Path
     """Fresh, exactly resumed (--resume: orbax, with env state) or continued (--continue: learner state,
     envs restarted by reference-state initialization) TrainState, and its iteration."""
     if continue_from is not None and not (continue_from / f"{LEARNER}.json").is_file():
-        return _warm_start_from_policy(cfg, init_fn, continue_from)
+        return warm_start_from_policy(cfg, init_fn, continue_from)
     if continue_from is not None:
         it0 = int(tree_file.read_manifest(continue_from, LEARNER)["extra"]["iteration"])
         # new envs drawn with a key of their own, so a continued run does not replay the first resets
@@ -168,7 +168,7 @@ def _start_state(cfg: TrackerConfig, conf: dict, init_fn, ckpt_dir: pathlib.Path
     return ts, int(ts.iteration)
 
 
-def _warm_start_from_policy(cfg: TrackerConfig, init_fn, src: pathlib.Path) -> tuple[Any, int]:
+def warm_start_from_policy(cfg: TrackerConfig, init_fn, src: pathlib.Path) -> tuple[Any, int]:
     """A run that shipped only its deploy file (no learner state): actor params and normalizer from
     src/policy.msgpack; critic, optimizers and sampler start fresh (the critic relearns its values while
     the KL-adaptive lr keeps the policy steps small). The iteration count goes on from src/metrics.csv."""
@@ -180,8 +180,7 @@ def _warm_start_from_policy(cfg: TrackerConfig, init_fn, src: pathlib.Path) -> t
     it0 = int(rows["iteration"][-1]) if len(rows.get("iteration", ())) else 0
     ts = init_fn(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), it0))
     learner = dict(ppo.learner_state(ts), actor_params=params, normalizer=normalizer,
-                   iteration=np.asarray(it0, np.int32))
-    learner["actor_opt_state"] = jax.device_get(ts.actor_opt_state)
+                   iteration=np.asarray(it0, np.int32))  # the rest (critic, optimizers, sampler) as init
     ts = ppo.with_learner(ts, jax.device_get(learner))
     print(f"continuing {path} at iteration {it0}: actor and normalizer loaded, no learner state there, so the "
           f"critic, both optimizers and the sampler start fresh", flush=True)
