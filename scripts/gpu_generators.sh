@@ -5,6 +5,8 @@
 # same starts, with the off-reference tracker states in data_cache/offref_states.npz when it was carried.
 #   GEN_SET=main   small + time-to-target condition (the candidate), and its control without it
 #   GEN_SET=more   gpu-size + condition (hypothesis b), the Tab. 6 ablations of the candidate
+#   GEN_SET=tab6   the Tab. 6 ablations of the shipped recipe (small, 30k x 512) and their control, then a
+#                  longer time-conditioned small run and the gpu-size one (hypothesis b)
 set -u
 HJ=${HJ:-/tmp/hj}
 M=data_cache/train_real.npz
@@ -32,5 +34,13 @@ case ${GEN_SET:-main} in
     train gpu_ct --preset gpu --cond-time --steps 50000 --batch-size 256
     train small_ct_nonoise --preset small --cond-time --steps 100000 --batch-size 512 --no-noisy-state
     train small_ct_nokin --preset small --cond-time --steps 100000 --batch-size 512 --no-kin-weighting ;;
+  tab6)
+    R6=(--preset small --steps 30000 --batch-size 512 --seed 0)
+    train base "${R6[@]}"
+    train nowarm "${R6[@]}" --no-warm-start
+    train nonoise "${R6[@]}" --no-noisy-state
+    train nokin "${R6[@]}" --no-kin-weighting
+    train small_ct100 --preset small --cond-time --steps 100000 --batch-size 512
+    train gpu_ct --preset gpu --cond-time --steps 50000 --batch-size 256 ;;
   *) echo "unknown GEN_SET ${GEN_SET}" ;;
 esac

@@ -35,6 +35,12 @@ pack() {
     du -sh "$run"/ckpt* "$run"/checkpoints* 2>/dev/null > "$R/$name/checkpoint_sizes.txt"
   done
   [ -f "$HJ/tracker/learner.json" ] && cp "$HJ"/tracker/learner.* "$OUT/"
+  # generator weights (4 MB each for `small`) travel in tars of three beside results.tar.gz (16 MiB a file)
+  local gens=() n=0
+  mapfile -t gens < <(cd "$R" && ls gen*/generator.msgpack 2>/dev/null)
+  for ((i = 0; i < ${#gens[@]}; i += 3)); do
+    n=$((n + 1)); (cd "$R" && tar cf "$OUT/gens_$n.tar" "${gens[@]:i:3}" && rm -f "${gens[@]:i:3}")
+  done
   nvidia-smi > "$R/nvidia-smi.txt" 2>&1
   tar czf "$OUT/results.tar.gz" -C "$R" . && rm -rf "$R"
   ls -la "$OUT"
