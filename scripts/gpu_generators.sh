@@ -5,7 +5,8 @@
 # same starts, with the off-reference tracker states in data_cache/offref_states.npz when it was carried.
 #   GEN_SET=main   small + time-to-target condition (the candidate), and its control without it
 #   GEN_SET=more   gpu-size + condition (hypothesis b), the Tab. 6 ablations of the candidate
-#   GEN_SET=tab6   the Tab. 6 ablations of the shipped recipe (small, 30k x 512) and their control, then a
+#   GEN_SET=tab6   the Tab. 6 ablations of the shipped recipe (small, 30k x 512; w/o warm start is the control
+#                  run sampled without it) and their control, then a
 #                  longer time-conditioned small run and the gpu-size one (hypothesis b)
 set -u
 HJ=${HJ:-/tmp/hj}
@@ -18,6 +19,7 @@ train() {  # tag, then train.generator arguments
   python3 -m train.generator --motions "$M" --ckpt-every 0 --log-every 1000 --no-progress --out "$HJ/gen_$tag" "$@" \
     > "$HJ/gen_$tag.log" 2>&1 || { echo "gen_$tag failed"; tail -n 5 "$HJ/gen_$tag.log"; return; }
   tail -n 2 "$HJ/gen_$tag.log"
+  [ "${FID:-1}" = 0 ] && return
   local g="$HJ/gen_$tag" starts=()
   [ -f "$S" ] && starts=(--starts-cache "$S")
   python3 -m eval.fidelity_table --motions "$T" "${starts[@]}" --out "$g/fidelity" --row "paper sampler=$g" \
@@ -36,10 +38,9 @@ case ${GEN_SET:-main} in
     train small_ct_nokin --preset small --cond-time --steps 100000 --batch-size 512 --no-kin-weighting ;;
   tab6)
     R6=(--preset small --steps 30000 --batch-size 512 --seed 0)
-    train base "${R6[@]}"
-    train nowarm "${R6[@]}" --no-warm-start
-    train nonoise "${R6[@]}" --no-noisy-state
-    train nokin "${R6[@]}" --no-kin-weighting
+    FID=0 train base "${R6[@]}"
+    FID=0 train nonoise "${R6[@]}" --no-noisy-state
+    FID=0 train nokin "${R6[@]}" --no-kin-weighting
     train small_ct100 --preset small --cond-time --steps 100000 --batch-size 512
     train gpu_ct --preset gpu --cond-time --steps 50000 --batch-size 256 ;;
   *) echo "unknown GEN_SET ${GEN_SET}" ;;

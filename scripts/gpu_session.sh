@@ -5,7 +5,7 @@
 # continued anywhere with `python -m train.tracker --continue DIR`. Runs live in $HJ (/tmp/hj): the next
 # call on the same warm machine resumes them exactly (`--resume`); a fresh machine continues the learner
 # state in $CONTINUE (default checkpoints/tracker).
-#   STAGES     any of: bench-warp bench-jax bench-train tracker generator gen-bg fidelity   (default: tracker)
+#   STAGES     any of: bench-warp bench-jax bench-train tracker generator gen-bg mjx-push fidelity (default: tracker)
 #   ENVS       benchmark batch sizes (default "4096 16384");  IMPL  tracker impl (default warp)
 #   ITERS      tracker iterations target (default 100000: the time limit ends the run)
 #   DTYPE      tracker matmul dtype when it starts from $CONTINUE (default float32)
@@ -15,6 +15,8 @@
 #   GEN_SET    the generator runs of the gen-bg stage (scripts/gpu_generators.sh: main | ablations)
 #   GEN_LIMIT  seconds for gen-bg (runs beside the tracker on the same GPU, with its own memory share)
 #   FID_ARGS   arguments of `eval.plan_fidelity` for the fidelity stage
+#   MJX_TRACKER / MJX_GEN  the policy file and generator of the mjx-push stage (default: the shipped ones)
+#   FID        0: gen-bg runs skip their fidelity tables
 set -u
 T0=$(date +%s); BUDGET=${BUDGET:-560}; HJ=${HJ:-/tmp/hj}
 left() { echo $(( BUDGET - ($(date +%s) - T0) )); }
@@ -84,6 +86,15 @@ for stage in ${STAGES:-tracker}; do
       XLA_PYTHON_CLIENT_MEM_FRACTION=${GEN_MEM:-0.15} timeout "${GEN_LIMIT:-$(( $(left) - 40 ))}" \
         bash scripts/gpu_generators.sh > "$R/gen-bg.log" 2>&1 &
       GEN_PID=$!; echo "gen-bg started (pid $GEN_PID)" ;;
+    mjx-push)
+      # issue #16: CR vs push size (full set, 16 direction draws per window and size), tracker vs Heracles,
+      # plus the unpushed full and fall-and-recovery rows for the CPU-vs-MJX agreement
+      G=${MJX_GEN:-checkpoints/generator}; P=${MJX_TRACKER:-checkpoints/tracker/policy.msgpack}
+      timeout $(( $(left) - 20 )) python3 -m eval.mjx_eval --method "iFSQ=$P" --method "Heracles=$P+$G" \
+        --motions data_cache/test_real.npz --impl "${IMPL:-warp}" --envs 16384 --sets full fall_recovery \
+        --push-sweep 0 0.25 0.5 0.75 1 1.25 1.5 1.75 2 --push-repeats "${PUSH_REPEATS:-16}" \
+        --out "$R/mjx_push" > "$R/mjx_push.log" 2>&1
+      echo "mjx-push rc=$?"; tail -n 25 "$R/mjx_push.log" ;;
     fidelity)
       timeout $(( $(left) - 20 )) python3 -m eval.plan_fidelity ${FID_ARGS:?set FID_ARGS} > "$R/fidelity.log" 2>&1
       echo "fidelity rc=$?"; tail -n 5 "$R/fidelity.log" ;;
