@@ -12,7 +12,7 @@ JAX2ONNX ?= jax2onnx==0.17.1
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev,deploy]'
+	$(PY) -m pip install -q -e '.[dev,deploy,viz]'
 	$(PY) -m pip install -q --no-deps '$(JAX2ONNX)'
 	@touch $(STAMP)
 

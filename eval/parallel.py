@@ -32,6 +32,7 @@ class Job:
     rollout: RolloutConfig
     seed: int
     video: str | None = None  # mp4 path to render this rollout to
+    trajectory: str | None = None  # npz path to record this rollout to (eval.trajectories)
     keep_arrays: bool = False  # return the per-frame arrays (tests)
 
 
@@ -71,9 +72,14 @@ class Session:
         cfg = job.rollout
         if job.method.option("replan_every") is not None:
             cfg = dataclasses.replace(cfg, replan_every=int(job.method.option("replan_every")))
-        if job.video:
+        if job.video or job.trajectory:
             cfg = dataclasses.replace(cfg, record=True)
         res = r.run(job.clip, cfg, seed=job.seed)
+        if job.trajectory:
+            from eval import trajectories
+
+            trajectories.save_rollout(job.trajectory, res, job.clip, job.method.name, job.set_name)
+            res["trajectory"] = job.trajectory
         if job.video:
             from eval import video
 

@@ -5,6 +5,7 @@
     python -m eval.sim2sim --method MLP=runs/mlp --method iFSQ=runs/ifsq \\
         --method Heracles=runs/ifsq+runs/gen --method "w/o warm start=runs/ifsq+runs/gen@warm_start=0" \\
         --baseline MLP --push-sweep 0.5 1 1.5 2 --video 2
+    python -m eval.sim2sim --record 3 --out runs/eval   # then: python -m eval.replay runs/eval --list
     python -m eval.sim2sim --speed                  # wall time per second of motion, per method
 
 Methods (see eval.policy): NAME=TRACKER[+GENERATOR][@key=value,...]. Without --method the checkpoints in
@@ -14,7 +15,8 @@ generator_<tag>/generator.msgpack ("Heracles <tag>", e.g. ablations). Without an
 trained first into runs/smoke_tracker and runs/smoke_generator (reused when present) and the run says so.
 
 Writes into --out: results.md (tables shaped like the paper's Tab. 4/5/6, robustness and speed tables),
-results.json, results.csv, robustness.png (with --push-sweep), videos/*.mp4 (with --video).
+results.json, results.csv, robustness.png (with --push-sweep), videos/*.mp4 (with --video),
+trajectories/*.npz + index.json (with --record: robot and reference qpos per frame, for eval.replay).
 """
 
 from __future__ import annotations
@@ -28,12 +30,11 @@ import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import json  # noqa: E402
 import pathlib  # noqa: E402
-import re  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 
-from eval import parallel  # noqa: E402
+from eval import parallel, trajectories  # noqa: E402
 from eval.policy import MethodSpec, parse_method, tracker_file  # noqa: E402
 from eval.rollout import RolloutConfig  # noqa: E402
 from eval.sets import PushConfig, add_protocol_args, build_sets, stable_seed  # noqa: E402
@@ -140,26 +141,26 @@ def check_methods(methods: Sequence[MethodSpec], load: bool = True) -> None:
 # jobs
 
 
-def _slug(s: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", s).strip("_")
-
-
 def make_jobs(methods: Sequence[MethodSpec], sets: dict, rollout: RolloutConfig, push_sweep: Sequence[float],
               push_set: str, push_interval: float, seed: int, video: int = 0,
-              video_dir: pathlib.Path | None = None) -> list[parallel.Job]:
+              video_dir: pathlib.Path | None = None, record: int = 0,
+              record_dir: pathlib.Path | None = None) -> list[parallel.Job]:
     """Every (set, clip, method) at push 0, then the sweep over push sizes on `push_set`. Seeds depend on
-    (seed, set, clip, push) only, so every method meets the same pushes."""
+    (seed, set, clip, push) only, so every method meets the same pushes. The first `video` (`record`) clips
+    of each set, unpushed, are rendered to mp4 (recorded to npz, eval.trajectories)."""
     jobs: list[parallel.Job] = []
 
     def add(set_name, clip, k, mag):
         push = PushConfig(magnitude=float(mag), interval_s=push_interval)
         s = stable_seed(seed, set_name, clip.name, float(mag))
         for m in methods:
-            path = None
+            path = trj = None
             if video and mag == 0 and k < video and video_dir is not None:
-                path = str(video_dir / f"{_slug(m.name)}__{set_name}__{_slug(clip.name)}.mp4")
+                path = str(video_dir / f"{trajectories.file_stem(m.name, set_name, clip.name)}.mp4")
+            if record and mag == 0 and k < record and record_dir is not None:
+                trj = str(record_dir / f"{trajectories.file_stem(m.name, set_name, clip.name)}.npz")
             jobs.append(parallel.Job(len(jobs), m, set_name, clip, dataclasses.replace(rollout, push=push), s,
-                                     video=path))
+                                     video=path, trajectory=trj))
 
     for set_name, clips in sets.items():
         for k, clip in enumerate(clips):
@@ -187,6 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="parallel worker processes (spawn); 1 runs in this process")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--video", type=int, default=0, metavar="N", help="mp4 of the first N clips of each set")
+    p.add_argument("--record", type=trajectories.parse_count, default=0, metavar="N|all",
+                   help="save robot + reference qpos of the first N clips of each set (for eval.replay)")
     p.add_argument("--speed", action="store_true", help="only measure evaluation speed (s of motion per s)")
     p.add_argument("--speed-seconds", type=float, default=10.0)
     p.add_argument("--out", default=str(REPO_ROOT / "runs" / "eval"))
@@ -259,7 +262,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     rollout = RolloutConfig(fall_seconds=args.fall_seconds, seed=args.seed)
     jobs = make_jobs(methods, sets, rollout, args.push_sweep, args.push_set, args.push_interval, args.seed,
-                     args.video, out / "videos")
+                     args.video, out / "videos", args.record, out / trajectories.DIRNAME)
     motion_s = sum(j.clip.seconds for j in jobs)
     log(f"{len(jobs)} rollouts ({motion_s:.0f} s of motion) on {args.workers} worker(s) ...")
     t0 = time.perf_counter()
@@ -281,6 +284,10 @@ def main(argv: Sequence[str] | None = None) -> int:
               "completed.\n")
     paths = report.write_all(out, results, [m.name for m in methods], baseline, meta_info, args.push_set,
                              header)
+    if args.record:
+        paths["trajectories"] = trajectories.write_index(out / trajectories.DIRNAME, [
+            trajectories.index_entry(r, j.clip.length, j.clip.fps) for j, r in zip(jobs, results)
+            if r.get("trajectory")])
     from eval import plan_fidelity  # open-loop plan fidelity of every method with a generator (#12)
 
     fidelity = plan_fidelity.eval_section(methods, sets.get("full") or next(iter(sets.values())), args.seed,
