@@ -21,6 +21,7 @@ dense frames.
 from __future__ import annotations
 
 import argparse
+import json
 import pathlib
 import sys
 from collections.abc import Sequence
@@ -35,6 +36,8 @@ from eval.policy import Tracker, load_tracker
 from heracles_jax import cli, observations, robot
 
 OPSET = 17
+# The env config fields the evaluator's observation and control step read (metadata `env_config`, JSON).
+ENV_KEYS = ("substeps", "history", "window", "height_obs", "bm_obs", "anchor_frame", "contact_margin")
 REF_OUTPUTS = ("joint_pos", "joint_vel", "body_pos_w", "body_quat_w", "body_lin_vel_w", "body_ang_vel_w")
 _LIB_FIELDS = dict(joint_pos="joint_pos", joint_vel="joint_vel", body_pos_w="body_pos", body_quat_w="body_quat",
                    body_lin_vel_w="body_linvel", body_ang_vel_w="body_angvel")
@@ -129,6 +132,7 @@ def tracker_metadata(trk: Tracker, clip: str, num_frames: int) -> dict[str, str]
         observation_terms=";".join(f"{k}={OBS_TERMS[k]}" for k in shapes),
         command_names="motion", motion_clip=clip, motion_num_frames=str(num_frames),
         control_dt=f"{1.0 / 50:.9g}", policy=trk.cfg.policy, tracker_path=trk.path,
+        env_config=json.dumps({k: getattr(trk.env_cfg, k) for k in ENV_KEYS}),
     )
 
 

@@ -30,6 +30,7 @@ import numpy as np
 
 from eval.observe import WIN, Observer, win_frames, window_indices
 from heracles_jax.generator import flow
+from heracles_jax.generator.loop import buffer_length  # noqa: F401  (re-exported: eval.rollout uses hz.buffer_length)
 from heracles_jax.generator.state import RobotState
 
 
@@ -38,11 +39,6 @@ class PlannerLike(Protocol):
 
     def __call__(self, sim_row: np.ndarray, clip_win: np.ndarray, t: int, seed: int) -> np.ndarray:
         """Dense WIN rows (H + 1, 71) for times t .. t + H."""
-
-
-def buffer_length(horizon_frames: int, window: int, replan_every: int) -> int:
-    """Frames the reference buffer must hold between two replans."""
-    return max(horizon_frames + 1, replan_every - 1 + window)
 
 
 def fill_buffer(plan_rows: np.ndarray, clip_win: np.ndarray, t0: int, length: int) -> np.ndarray:
@@ -63,7 +59,8 @@ def buffer_window(buf: np.ndarray, t0: int, t: int, window: int) -> np.ndarray:
 
 
 class Planner:
-    """The trained generator as a planner over packed arrays (one jitted call per replan)."""
+    """The trained generator (a policy.Generator or an exported one) as a planner over packed arrays (one
+    jitted call per replan)."""
 
     def __init__(self, gen: Any, observer: Observer, lookahead: int | None = None):
         self.gen = gen
@@ -75,6 +72,9 @@ class Planner:
         layout = observer.sim_layout
         cfg = gen.cfg
         lookahead = float(max(self.lookahead, 1))
+        self._qadr, self._layout, self._ell = qadr, layout, lookahead
+        # an exported generator (eval.onnx_policy.OnnxGenerator) replans with onnxruntime, on the host
+        self._host_plan = getattr(gen, "plan_rows", None)
 
         def plan(params, stats, sim, target_row, seed, t):
             qpos = layout.unpack(sim)["qpos"]
@@ -92,6 +92,10 @@ class Planner:
 
     def __call__(self, sim_row: np.ndarray, clip_win: np.ndarray, t: int, seed: int) -> np.ndarray:
         tgt = clip_win[self.target_index(t, clip_win.shape[0])]
+        if self._host_plan is not None:
+            qpos = self._layout.unpack(sim_row)["qpos"]
+            rs = RobotState(root_pos=qpos[:3], root_quat=qpos[3:7], joint_pos=qpos[self._qadr])
+            return self._host_plan(rs, tgt, seed, t, self._ell)
         return np.asarray(self._plan(self.gen.params, self.gen.stats, sim_row, tgt, jnp.int32(seed),
                                      jnp.int32(t)))
 

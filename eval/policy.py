@@ -9,6 +9,10 @@ e.g. `iFSQ=checkpoints/tracker/policy.msgpack`, `Heracles=ckpt/tracker/policy.ms
 `w/o warm start=ckpt/tracker/policy.msgpack+ckpt/generator@warm_start=0`. Options override the generator's
 sampler (warm_start, inpaint, noise_scale, steps, t_start, fixed_noise) or the closed loop (replan_every,
 lookahead).
+
+Either part may be an exported ONNX graph (`python -m eval.export`, run by onnxruntime; `eval.onnx_policy`):
+`iFSQ-onnx=onnx:policy.onnx`, `Heracles-onnx=onnx:policy.onnx+onnx:generator.onnx` (a path ending in
+`.onnx` needs no prefix). An exported generator has its sampler baked in: sampler options are refused.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from heracles_jax import checkpoint
 
 SAMPLER_KEYS = ("warm_start", "inpaint", "noise_scale", "steps", "t_start", "fixed_noise")
 LOOP_KEYS = ("replan_every", "lookahead")
+ONNX_PREFIX = "onnx:"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,13 +94,34 @@ def parse_method(spec: str) -> MethodSpec:
         raise ValueError(f"method {spec!r}: empty name or tracker path")
     if opts and not gen:
         raise ValueError(f"method {name!r}: generator options given without a generator")
+    baked = [k for k, _ in opts if k in SAMPLER_KEYS]
+    if baked and is_onnx(gen.strip()):
+        raise ValueError(f"method {name!r}: sampler options {baked} cannot change an exported generator "
+                         "(its sampler is inside the ONNX graph; export another one)")
     return MethodSpec(name=name, tracker=tracker.strip(), generator=gen.strip() or None, options=tuple(opts))
 
 
+def is_onnx(path: str | pathlib.Path | None) -> bool:
+    """Whether a method part names an exported ONNX graph (`onnx:` prefix or a `.onnx` file)."""
+    return path is not None and (str(path).startswith(ONNX_PREFIX) or str(path).endswith(".onnx"))
+
+
+def _artifact(path: str | pathlib.Path, name: str) -> pathlib.Path:
+    text = str(path)
+    onnx = is_onnx(text)
+    p = pathlib.Path(text.removeprefix(ONNX_PREFIX))
+    return p / (pathlib.Path(name).stem + ".onnx" if onnx else name) if p.is_dir() else p
+
+
 def tracker_file(path: str | pathlib.Path) -> pathlib.Path:
-    """A policy.msgpack path from a file or a run folder."""
-    p = pathlib.Path(path)
-    return p / "policy.msgpack" if p.is_dir() else p
+    """A policy.msgpack path from a file or a run folder (`onnx:FILE`: the .onnx file; `onnx:DIR`:
+    DIR/policy.onnx)."""
+    return _artifact(path, "policy.msgpack")
+
+
+def generator_file(path: str | pathlib.Path) -> pathlib.Path:
+    """A generator.msgpack path from a file or a run folder (`onnx:`: as `tracker_file`)."""
+    return _artifact(path, "generator.msgpack")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,7 +140,12 @@ class Tracker:
 
 
 def load_tracker(path: str | pathlib.Path) -> Tracker:
-    """Load a tracker artifact written by train.tracker (`<run>/policy.msgpack`) and rebuild its actor."""
+    """Load a tracker artifact written by train.tracker (`<run>/policy.msgpack`) and rebuild its actor;
+    an `onnx:` path gives an `eval.onnx_policy.OnnxTracker` (same interface)."""
+    if is_onnx(path):
+        from eval.onnx_policy import OnnxTracker
+
+        return OnnxTracker(tracker_file(path))  # type: ignore[return-value]
     from heracles_jax import networks
     from train import ppo
     from train import tracker as tt
@@ -158,7 +189,15 @@ class Generator:
 
 
 def load_generator(path: str | pathlib.Path, sampler_overrides: dict[str, Any] | None = None) -> Generator:
-    """Load `generator.msgpack` (file or run folder) and apply sampler overrides (ablations)."""
+    """Load `generator.msgpack` (file or run folder) and apply sampler overrides (ablations); an `onnx:`
+    path gives an `eval.onnx_policy.OnnxGenerator` (same interface, sampler fixed in the graph)."""
+    if is_onnx(path):
+        from eval.onnx_policy import OnnxGenerator
+
+        if sampler_overrides:
+            raise ValueError(f"{path}: sampler options {sorted(sampler_overrides)} cannot change an exported "
+                             "generator")
+        return OnnxGenerator(generator_file(path))  # type: ignore[return-value]
     from heracles_jax.generator import io
 
     params, stats, cfg = io.load_generator(path)

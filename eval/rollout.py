@@ -39,6 +39,7 @@ from heracles_jax import bodystate, metrics, robot
 NJ = robot.NUM_JOINTS
 OUT_ERRORS = slice(NJ, NJ + 4)  # joint, height, ori, linvel errors in the act output
 OUT_COMPLETED = NJ + 4
+OUT_TAIL = 5  # the act output after the action: 4 errors, completed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +77,9 @@ class Runner:
         self.substeps = int(self.env_cfg.substeps)
         self.control_dt = self.substeps * float(self.model.opt.timestep)
         self.data = mujoco.MjData(self.model)
+        # an exported tracker (eval.onnx_policy.OnnxTracker) computes its actions on the host, after the
+        # jitted observation (a host callback inside the jitted step would cost ~0.3 ms per step)
+        self._host_actions = getattr(tracker, "host_actions", None)
         self._act = share._act if share is not None else {
             r: jax.jit(functools.partial(self._act_fn, reset=r)) for r in (True, False)}
         self._q0 = np.asarray(self.spec.default_joint_pos, np.float64)
@@ -86,7 +90,10 @@ class Runner:
 
     def _act_fn(self, params, normalizer, sim, now_row, win_rows, last_action, hist, *, reset: bool):
         obs, hist = self.observer.observe(sim, now_row, win_rows, last_action, hist, reset=reset)
-        action = self.tracker.policy_fn(params, normalizer, obs)
+        if self._host_actions is not None:  # the flat observation in place of the action (see _step)
+            action = self.tracker.flatten(obs)
+        else:
+            action = self.tracker.policy_fn(params, normalizer, obs)
         rs = self.observer.robot_state(sim)
         ref = bodystate.from_frame(frame_view(now_row))
         ev = metrics.frame_errors(rs.root_pos, rs.root_quat, rs.root_linvel_b, rs.joint_pos,
@@ -94,6 +101,15 @@ class Runner:
         out = jnp.concatenate([action, jnp.stack([ev[k] for k in metrics.ERROR_KEYS]),
                                ev["completed"].astype(jnp.float32)[None]])
         return out, action, hist
+
+    def _step(self, fn, params, normalizer, sim, now_row, win_rows, last_action, hist):
+        """One control step's jitted call -> (out: action, errors, completed (numpy), action, history)."""
+        out, action, hist = fn(params, normalizer, sim, now_row, win_rows, last_action, hist)
+        out = np.asarray(out)
+        if self._host_actions is None:
+            return out, action, hist
+        action = self._host_actions(out[:-OUT_TAIL])
+        return np.concatenate([action, out[-OUT_TAIL:]]), action, hist
 
     def observation(self, sim, now_row, win_rows, last_action, hist, reset=False):
         """The observation dict (eager; for parity tests and debugging)."""
@@ -183,8 +199,7 @@ class Runner:
             if windows is not None:
                 windows.append(np.array(win))
             fn = act_reset if t == 0 else act_step
-            out, last_action, hist = fn(params, norm, sim, clip.frames[t], win, last_action, hist)
-            out = np.asarray(out)
+            out, last_action, hist = self._step(fn, params, norm, sim, clip.frames[t], win, last_action, hist)
             errors[t, :4] = out[OUT_ERRORS]
             errors[t, 4] = out[OUT_COMPLETED]
             if qpos_trace is not None:

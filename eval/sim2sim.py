@@ -8,7 +8,8 @@
     python -m eval.sim2sim --record 3 --out runs/eval   # then: python -m eval.replay runs/eval --list
     python -m eval.sim2sim --speed                  # wall time per second of motion, per method
 
-Methods (see eval.policy): NAME=TRACKER[+GENERATOR][@key=value,...]. Without --method the checkpoints in
+Methods (see eval.policy): NAME=TRACKER[+GENERATOR][@key=value,...]; either part may be an exported graph,
+`onnx:policy.onnx`, `onnx:generator.onnx` (eval.onnx_policy, onnxruntime). Without --method the checkpoints in
 --checkpoints are used: tracker/policy.msgpack ("iFSQ", or "MLP" for an MLP tracker), tracker_mlp/
 policy.msgpack ("MLP"), generator/generator.msgpack ("Heracles" = tracker + generator) and every
 generator_<tag>/generator.msgpack ("Heracles <tag>", e.g. ablations). Without any, smoke checkpoints are
@@ -35,7 +36,7 @@ import time  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 
 from eval import parallel, trajectories  # noqa: E402
-from eval.policy import MethodSpec, parse_method, tracker_file  # noqa: E402
+from eval.policy import MethodSpec, generator_file, is_onnx, parse_method, tracker_file  # noqa: E402
 from eval.rollout import RolloutConfig  # noqa: E402
 from eval.sets import PushConfig, add_protocol_args, build_sets, stable_seed  # noqa: E402
 from heracles_jax import cli  # noqa: E402
@@ -123,8 +124,7 @@ def check_methods(methods: Sequence[MethodSpec], load: bool = True) -> None:
         if not tracker_file(m.tracker).is_file():
             raise SystemExit(f"error: method {m.name!r}: tracker {tracker_file(m.tracker)} not found")
         if m.generator:
-            g = pathlib.Path(m.generator)
-            g = g / "generator.msgpack" if g.is_dir() else g
+            g = generator_file(m.generator)
             if not g.is_file():
                 raise SystemExit(f"error: method {m.name!r}: generator {g} not found")
     if load:
@@ -290,7 +290,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if r.get("trajectory")])
     from eval import plan_fidelity  # open-loop plan fidelity of every method with a generator (#12)
 
-    fidelity = plan_fidelity.eval_section(methods, sets.get("full") or next(iter(sets.values())), args.seed,
+    probed = [m for m in methods if not is_onnx(m.generator)]  # the probe runs the JAX generator's sampler
+    fidelity = plan_fidelity.eval_section(probed, sets.get("full") or next(iter(sets.values())), args.seed,
                                           log=log)
     if fidelity:
         with paths["md"].open("a") as f:
