@@ -196,6 +196,7 @@ def _methods(args: argparse.Namespace) -> tuple[list[MethodSpec], str]:
         methods, source = sim2sim.default_methods(args.checkpoints), f"checkpoints in {args.checkpoints}"
         if not methods:
             raise SystemExit(f"error: no tracker in {args.checkpoints}/tracker/policy.msgpack (use --method)")
+    methods = sim2sim.skip_missing_folders(methods)
     sim2sim.check_methods(methods)
     return methods, source
 

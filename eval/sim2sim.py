@@ -10,10 +10,12 @@
 
 Methods (see eval.policy): NAME=TRACKER[+GENERATOR][@key=value,...]; either part may be an exported graph,
 `onnx:policy.onnx`, `onnx:generator.onnx` (eval.onnx_policy, onnxruntime). Without --method the checkpoints in
---checkpoints are used: tracker/policy.msgpack ("iFSQ", or "MLP" for an MLP tracker), tracker_mlp/
-policy.msgpack ("MLP"), generator/generator.msgpack ("Heracles" = tracker + generator) and every
-generator_<tag>/generator.msgpack ("Heracles <tag>", e.g. ablations). Without any, smoke checkpoints are
-trained first into runs/smoke_tracker and runs/smoke_generator (reused when present) and the run says so.
+--checkpoints are used: tracker/policy.msgpack ("iFSQ", or "MLP" for an MLP tracker), the baselines
+tracker_<policy>/policy.msgpack ("MLP", "Transformer", "VQ-VAE", "iFSQ BM", "iFSQ +H"),
+generator/generator.msgpack ("Heracles" = tracker + generator) and every generator_<tag>/generator.msgpack
+("Heracles <tag>", e.g. ablations). Without any, smoke checkpoints are trained first into runs/smoke_tracker
+and runs/smoke_generator (reused when present) and the run says so. A --method whose checkpoint folder does
+not exist is skipped with a note.
 
 Writes into --out: results.md (tables shaped like the paper's Tab. 4/5/6, robustness and speed tables),
 results.json, results.csv, robustness.png (with --push-sweep), videos/*.mp4 (with --video),
@@ -67,9 +69,10 @@ def default_methods(ckpt_dir: str | pathlib.Path) -> list[MethodSpec]:
     d = pathlib.Path(ckpt_dir)
     trk = d / "tracker" / "policy.msgpack"
     out: list[MethodSpec] = []
-    mlp = d / "tracker_mlp" / "policy.msgpack"
-    if mlp.is_file():
-        out.append(MethodSpec("MLP", str(mlp)))
+    for kind, row in ROW_NAMES.items():  # the trained baselines of Tab. 4, MLP first (the relative changes)
+        base = d / f"tracker_{kind}" / "policy.msgpack"
+        if kind != "ifsq" and base.is_file():
+            out.append(MethodSpec(row, str(base)))
     if not trk.is_file():
         return out
     out.append(MethodSpec(ROW_NAMES.get(_policy_kind(trk), _policy_kind(trk)), str(trk)))
@@ -111,6 +114,27 @@ def train_smoke(runs_dir: str | pathlib.Path, tracker_iterations: int = SMOKE_TR
         tg.run(cfg, tg.load_motions(None, cfg.fps), gen_dir, progress=False)
         log(f"  done in {time.perf_counter() - t0:.0f} s")
     return [MethodSpec("iFSQ", str(trk)), MethodSpec("Heracles", str(trk), str(gen))]
+
+
+def _missing_folder(path: str) -> bool:
+    """A checkpoint given as a folder (no file suffix) that does not exist: a baseline not trained yet."""
+    p = pathlib.Path(path.removeprefix("onnx:"))
+    return not p.suffix and not p.exists()
+
+
+def skip_missing_folders(methods: Sequence[MethodSpec], log=print) -> list[MethodSpec]:
+    """Methods whose tracker or generator folder does not exist are dropped with a printed note (issue #14:
+    the README's table command names every baseline folder); a missing *file* stays an error."""
+    kept = []
+    for m in methods:
+        gone = [p for p in (m.tracker, m.generator) if p and _missing_folder(p)]
+        if gone:
+            log(f"note: method {m.name!r} skipped: checkpoint folder {gone[0]} does not exist")
+        else:
+            kept.append(m)
+    if methods and not kept:
+        raise SystemExit("error: none of the --method checkpoint folders exists")
+    return kept
 
 
 def check_methods(methods: Sequence[MethodSpec], load: bool = True) -> None:
@@ -240,6 +264,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from heracles_jax.motion import load_motions
 
     methods, source = resolve_methods(args, log)
+    methods = skip_missing_folders(methods, log)
     check_methods(methods)
     baseline = args.baseline or methods[0].name
     if baseline not in [m.name for m in methods]:

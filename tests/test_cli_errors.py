@@ -109,3 +109,25 @@ def test_generator_cli_missing_motions(tmp_path):
 def test_bench_cli_warp_without_warp():
     proc = _py("-m", "heracles_jax.bench", "--impl", "warp", "--envs", "1", "--steps", "1")
     _one_error_line(proc, "impl='warp' needs warp-lang")
+
+
+def test_sim2sim_skips_missing_checkpoint_folders(tmp_path):
+    """Issue #14: the README's table command names every baseline folder; one not trained yet is skipped
+    with a note, a missing file stays an error, and nothing left is an error."""
+    from eval import sim2sim
+    from eval.policy import parse_method
+
+    notes = []
+    gone = tmp_path / "tracker_transformer"
+    methods = [parse_method(f"Transformer={gone}"), parse_method(f"X={TRACKER}"),
+               parse_method(f"H={TRACKER}+{tmp_path / 'generator_nokin'}")]
+    kept = sim2sim.skip_missing_folders(methods, notes.append)
+    assert [m.name for m in kept] == ["X"]
+    assert notes == [f"note: method 'Transformer' skipped: checkpoint folder {gone} does not exist",
+                     f"note: method 'H' skipped: checkpoint folder {tmp_path / 'generator_nokin'} does not exist"]
+    with pytest.raises(SystemExit, match="none of the --method checkpoint folders exists"):
+        sim2sim.skip_missing_folders(methods[:1], notes.append)
+    missing_file = parse_method(f"Y={tmp_path / 'policy.msgpack'}")
+    assert sim2sim.skip_missing_folders([missing_file], notes.append) == [missing_file]
+    with pytest.raises(SystemExit, match="not found"):
+        sim2sim.check_methods([missing_file], load=False)
