@@ -10,6 +10,9 @@
 #   ITERS      tracker iterations target (default 100000: the time limit ends the run)
 #   DTYPE      tracker matmul dtype when it starts from $CONTINUE (default float32)
 #   TRACKER_FLAGS  more train.tracker flags when it starts from $CONTINUE (e.g. --critic-lr-fixed)
+#   FT_FLAGS   when set, the tracker stage also runs a second continuation from $CONTINUE beside the first,
+#              into $HJ/tracker_ft with these flags (its learner state comes back as ft_learner.*);
+#              give both a memory share (TRACKER_MEM, FT_MEM: 0.4 each)
 #   GEN_ARGS   arguments of `train.generator` for the generator stage (an --out under $HJ)
 #   BENCH_VARIANTS  0: bench-train times only float32/TF32 (no exact-encoder and bf16 lines)
 #   GEN_SET    the generator runs of the gen-bg stage (scripts/gpu_generators.sh: main | ablations)
@@ -28,7 +31,7 @@ cat "$R/setup.log"
 GEN_PID=""
 pack() {
   [ -n "$GEN_PID" ] && { wait "$GEN_PID"; echo "gen-bg rc=$?"; tail -n 3 "$R/gen-bg.log"; }
-  for run in "$HJ"/tracker "$HJ"/gen*; do
+  for run in "$HJ"/tracker "$HJ"/tracker_ft "$HJ"/gen*; do
     [ -d "$run" ] && [ "$run" -nt "$HJ/.call_start" ] || continue
     name=$(basename "$run"); mkdir -p "$R/$name"
     # everything but checkpoints and the learner parts (returned beside the tarball), files under 12 MB
@@ -37,6 +40,9 @@ pack() {
     du -sh "$run"/ckpt* "$run"/checkpoints* 2>/dev/null > "$R/$name/checkpoint_sizes.txt"
   done
   [ -f "$HJ/tracker/learner.json" ] && cp "$HJ"/tracker/learner.* "$OUT/"
+  if [ -f "$HJ/tracker_ft/learner.json" ] && [ "$HJ/tracker_ft" -nt "$HJ/.call_start" ]; then
+    for f in "$HJ"/tracker_ft/learner.*; do cp "$f" "$OUT/ft_$(basename "$f")"; done
+  fi
   # generator weights (4 MB each for `small`) travel in tars of three beside results.tar.gz (16 MiB a file)
   local gens=() n=0
   mapfile -t gens < <(cd "$R" && ls gen*/generator.msgpack 2>/dev/null)
@@ -75,9 +81,19 @@ for stage in ${STAGES:-tracker}; do
       else args=(--continue "${CONTINUE:-checkpoints/tracker}" --out "$HJ/tracker" --impl "${IMPL:-warp}"
                  --dtype "${DTYPE:-float32}" ${TRACKER_FLAGS:-}); fi
       tl=$(( $(left) - ${RESERVE:-45} ))
+      FT_PID=""
+      if [ -n "${FT_FLAGS:-}" ]; then  # a second run beside it from the same start (e.g. --generator ...)
+        XLA_PYTHON_CLIENT_MEM_FRACTION=${FT_MEM:-0.4} timeout $(( tl + 40 )) python3 -m train.tracker \
+          --continue "${CONTINUE:-checkpoints/tracker}" --out "$HJ/tracker_ft" --impl "${IMPL:-warp}" $FT_FLAGS \
+          --iterations "${ITERS:-100000}" --time-limit "$tl" >> "$R/train_ft.log" 2>&1 &
+        FT_PID=$!
+      fi
       XLA_PYTHON_CLIENT_MEM_FRACTION=${TRACKER_MEM:-0.75} timeout $(( tl + 40 )) python3 -m train.tracker \
         "${args[@]}" --iterations "${ITERS:-100000}" --time-limit "$tl" >> "$R/train.log" 2>&1
-      echo "tracker rc=$?"; grep -v '^\s*$' "$R/train.log" | tail -n 4 ;;
+      echo "tracker rc=$?"; grep -v '^\s*$' "$R/train.log" | tail -n 4
+      if [ -n "$FT_PID" ]; then
+        wait "$FT_PID"; echo "tracker_ft rc=$?"; grep -v '^\s*$' "$R/train_ft.log" | tail -n 4
+      fi ;;
     generator)
       timeout $(( $(left) - 20 )) python3 -m train.generator ${GEN_ARGS:?set GEN_ARGS} --no-progress \
         > "$R/generator.log" 2>&1
