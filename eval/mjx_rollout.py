@@ -18,7 +18,8 @@ stops when every env is finished (its last frame, the 2 s fall rule, or a non-fi
 
 Heracles: every `replan_every` steps the generator's `plan_one` (vmapped over envs) reads each robot's
 pose and the library frame at t + lookahead (clamped at the window end) and its frames fill the env's
-reference buffer (`TrackingEnv.set_reference_buffer`), exactly as `eval.heracles.Planner` / `fill_buffer`.
+reference buffer (`TrackingEnv.set_reference_buffer`), exactly as `eval.heracles.Planner` / `fill_buffer`
+(the batched functions live in `heracles_jax.generator.loop`, shared with the training env `envs.generated`).
 """
 
 from __future__ import annotations
@@ -36,17 +37,13 @@ from flax import struct
 
 from envs.config import EnvConfig, TerminationConfig
 from envs.tracking import TrackingEnv
-from eval import heracles as hz
 from eval.observe import FRAME
 from eval.sets import ClipRef
 from heracles_jax import bodystate, metrics
 from heracles_jax import rotations as rot
-from heracles_jax.generator import flow
-from heracles_jax.generator.densify import RefFrames
-from heracles_jax.generator.state import RobotState
+from heracles_jax.generator import loop
 from heracles_jax.motion import library as mlib
 
-REF_FIELDS = ("root_pos", "root_quat", "joint_pos", "joint_vel", "root_linvel_b", "root_angvel_b")
 MIN_PUSH_SLOTS = 64  # pushes per env the kick table holds (more only when a job needs it: a recompile)
 NO_PUSH = 2**30  # push interval (steps) of an env without pushes
 
@@ -125,7 +122,7 @@ class BatchRunner:
         if generator is not None:
             self.horizon = int(generator.cfg.horizon_frames)
             self.lookahead = self.horizon if lookahead is None else int(lookahead)
-            buf = hz.buffer_length(self.horizon, cfg.window, self.replan_every)
+            buf = loop.buffer_length(self.horizon, cfg.window, self.replan_every)
             self.env = TrackingEnv(cfg, self.num_envs, reference="buffer", buffer_len=buf)
         else:
             self.env = TrackingEnv(cfg, self.num_envs)
@@ -155,20 +152,12 @@ class BatchRunner:
 
     def _replan(self, state, t, lib, batch: Batch, gen):
         """The generator writes every env's reference buffer (eval.heracles.Planner + fill_buffer)."""
-        cfg, H = self.generator.cfg, self.horizon
-        last = batch.length - 1
-        qpos = state.data.qpos
-        rs = RobotState(root_pos=qpos[:, :3], root_quat=qpos[:, 3:7], joint_pos=qpos[:, self._qadr])
-        target = mlib.get_frame(lib, batch.start + jnp.minimum(t + self.lookahead, last))
-        target = RefFrames(**{k: getattr(target, k) for k in REF_FIELDS})
-        frames = plan_frames(gen, cfg, rs, target, batch.seed, t, float(max(self.lookahead, 1)))
-        extra = self.env.buffer_len - (H + 1)
-        if extra > 0:  # library frames after the horizon (fill_buffer), clamped at the window end
-            idx = batch.start[:, None] + jnp.minimum(t + H + 1 + jnp.arange(extra)[None], last[:, None])
-            tail = mlib.get_frame(lib, idx)
-            frames = {k: jnp.concatenate([frames[k], getattr(tail, k)], 1) for k in REF_FIELDS}
-        else:
-            frames = {k: v[:, : self.env.buffer_len] for k, v in frames.items()}
+        rs = loop.robot_state(state.data.qpos, self._qadr)
+        frame, last = batch.start + t, batch.start + batch.length - 1
+        target = loop.target_frames(lib, frame, last, self.lookahead)
+        frames = loop.plan_frames(gen, self.generator.cfg, rs, target, batch.seed, t,
+                                  float(max(self.lookahead, 1)))
+        frames = loop.with_library_tail(frames, lib, frame + self.horizon + 1, last, self.env.buffer_len)
         return self.env.set_reference_buffer(state, frames)
 
     def _chunk_fn(self, params, tparams, gen, batch: Batch, state, t0):
@@ -242,19 +231,6 @@ class BatchRunner:
         out = err.copy()
         out[..., 4] = completed
         return out, sim, stopped, unstable
-
-
-def plan_frames(gen, cfg, rs: RobotState, target: RefFrames, seed, t, lookahead: float) -> dict:
-    """The generator's replan of every env (`flow.plan_one` under vmap, as eval.heracles.Planner): dense
-    frames {field: (n, H + 1, ...)} from each robot's pose toward its target frame."""
-    params, stats = gen
-
-    def one(r, f, s):
-        key = flow.episode_key(s, t, cfg.sampler)
-        return flow.plan_one(params, stats, r, f, key, cfg, lookahead).frames
-
-    out = jax.vmap(one)(rs, target, seed)
-    return {k: getattr(out, k).astype(jnp.float32) for k in REF_FIELDS}
 
 
 def fall_frames(fall_seconds: float, fps: float) -> float:
