@@ -3,6 +3,8 @@
     python -m train.tracker                               # smoke preset on the synthetic corpus (CPU, minutes)
     python -m train.tracker --preset gpu --motions data_cache/real.npz --impl warp --iterations 2000
     python -m train.tracker --resume runs/tracker          # continue exactly where it stopped
+    python -m train.tracker --continue checkpoints/tracker --generator runs/gen --generator-fraction 0.25 \
+        --out runs/tracker_ft                              # fine-tune with the generator in the loop
 
 Writes to --out: config.json (resolved), ckpt/ (orbax, full TrainState: params, optimizers, normalizer,
 sampler, env state, RNG, step), metrics.csv + curves.png, policy.msgpack (+ .json; the deploy artifact the
@@ -24,16 +26,17 @@ import jax
 import numpy as np
 
 from envs.config import EnvConfig
-from envs.tracking import TrackingEnv
+from envs.generated import GeneratorMixConfig, make_env
 from heracles_jax import checkpoint, cli, networks, runlog, tree_file
 from heracles_jax import sampler as sampler_lib
+from heracles_jax.generator import loop
 from heracles_jax.motion import load_motions
 from train import ppo
 from train.tracker_policies import POLICIES, PolicyPreset, code_usage_fn, make_aux_loss  # noqa: F401
 
 CURVES = ("episode/return", "episode/length", "episode/score", "reward/mean_step", "env/track/joint_err",
           "env/terminated", "loss/aux",
-          "lr/factor", "sampler/entropy", "env/nonfinite")
+          "lr/factor", "sampler/entropy", "env/nonfinite", "env/mix/score_generator", "env/mix/score_library")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +53,7 @@ class TrackerConfig:
     ppo: ppo.PPOConfig = ppo.PPOConfig.smoke()
     net: networks.TrackerNetConfig = networks.TrackerNetConfig.smoke()
     sampler: sampler_lib.SamplerConfig = sampler_lib.SamplerConfig.smoke()
+    generator: GeneratorMixConfig = GeneratorMixConfig()  # the generator in the loop (off: path "")
 
     @classmethod
     def preset_config(cls, name: str, policy: str = "ifsq") -> TrackerConfig:
@@ -86,7 +90,7 @@ def config_from_dict(d: dict) -> TrackerConfig:
         sub = {"env": ec.EnvConfig, "ppo": ppo.PPOConfig, "net": networks.TrackerNetConfig,
                "sampler": sampler_lib.SamplerConfig, "reward": rewards.RewardConfig,
                "randomization": ec.RandomizationConfig, "noise": ec.ObsNoiseConfig,
-               "termination": ec.TerminationConfig}
+               "termination": ec.TerminationConfig, "generator": GeneratorMixConfig}
         for k, val in v.items():
             if k not in hints:
                 raise ValueError(f"config key {k!r} is not a field of {cls.__name__}")
@@ -101,8 +105,7 @@ def build(cfg: TrackerConfig, devices=None, phases: bool = False):
     """(env, env_params, init_fn, iteration_fn, actor, meta) for a config; phases=True appends the
     phase-split functions of ppo.make_train_fns (for `make bench`)."""
     lib, meta = load_motions(list(cfg.motions) if cfg.motions else None)
-    env = TrackingEnv(cfg.env, num_envs=cfg.ppo.num_envs)
-    params = env.make_params(lib)
+    env, params = make_env(cfg.env, cfg.ppo.num_envs, cfg.generator, lib)
     actor, critic = networks.make_tracker_networks(cfg.net)
     fns = ppo.make_train_fns(
         env, actor, critic, cfg.ppo, aux_loss_fn=make_aux_loss(cfg), sampler_cfg=cfg.sampler,
@@ -119,8 +122,8 @@ def export(out: pathlib.Path, ts: Any, cfg: TrackerConfig, meta) -> pathlib.Path
 
 
 LEARNER = "learner"  # the portable learner state: learner.json + learner.NNN.msgpack (heracles_jax.tree_file)
-CONTINUE_IGNORED = ("iterations", "checkpoint_every", "log_every")  # may change when continuing (and
-# ppo.num_envs / env.impl, compared below through the learner tree and the rest of the config)
+CONTINUE_IGNORED = ("iterations", "checkpoint_every", "log_every", "generator")  # may change when continuing
+# (and ppo.num_envs / env.impl, compared below through the learner tree and the rest of the config)
 
 
 def save_learner(out: pathlib.Path, ts: Any, conf: dict, env_steps: int) -> list[pathlib.Path]:
@@ -222,7 +225,8 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
     steps0 = _logged_env_steps(log, start, steps_per_it)
     t_start, t_last, it_last = time.perf_counter(), time.perf_counter(), start
     print(f"tracker: preset={cfg.preset} policy={cfg.policy} envs={cfg.ppo.num_envs} impl={cfg.env.impl} "
-          f"clips={len(meta.clip_names)} bins={env.num_bins} iterations {start}->{cfg.iterations} out={out}")
+          f"clips={len(meta.clip_names)} bins={env.num_bins} iterations {start}->{cfg.iterations} out={out}"
+          + (f" generator={cfg.generator.path} fraction={cfg.generator.fraction}" if cfg.generator.enabled else ""))
     for it in range(start, cfg.iterations):
         ts, m = iteration_fn(ts)
         done = it + 1
@@ -309,6 +313,14 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--continue", dest="cont", default=None, metavar="DIR",
                    help="continue the learner state in DIR (e.g. checkpoints/tracker: params, optimizers, "
                         "normalizer, sampler, RNG, iteration; fresh envs) into --out, with DIR's config")
+    p.add_argument("--generator", default=None, metavar="DIR",
+                   help="fine-tune with the generator in the loop: a generator run folder (or generator.msgpack) "
+                        "whose plans feed the reference window of --generator-fraction of the envs (rewards "
+                        "still compare with the motion library; also with --continue)")
+    p.add_argument("--generator-fraction", type=float, default=None, metavar="F",
+                   help="share of the envs fed by the generator (default 0.25)")
+    p.add_argument("--generator-sampler", default=None, metavar="K=V,...",
+                   help="override the generator's sampler, e.g. t_start=0.3,noise_scale=0 (SamplerConfig fields)")
     p.add_argument("--overwrite", action="store_true", help="start over in an --out that holds a run")
     p.add_argument("--time-limit", type=float, default=None, metavar="S",
                    help="stop (with a checkpoint) after the first iteration that ends S seconds into the run")
@@ -347,6 +359,7 @@ def parse(argv: list[str] | None = None) -> Args:
             cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, dtype=a.dtype))
     if a.checkpoint_every:
         cfg = dataclasses.replace(cfg, checkpoint_every=a.checkpoint_every)
+    cfg = _with_generator_args(p, a, cfg)
     if a.critic_lr_fixed and not a.resume:
         cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, critic_lr_follows_kl=False))
     if a.iterations is not None or a.steps is not None:
@@ -354,6 +367,28 @@ def parse(argv: list[str] | None = None) -> Args:
         cfg = dataclasses.replace(cfg, iterations=n)
     return Args(cfg, out, a.resume is not None, a.overwrite, a.time_limit,
                 pathlib.Path(a.cont) if a.cont else None)
+
+
+def _with_generator_args(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
+    """`cfg` with the --generator* options applied (a run's config may carry a generator already)."""
+    given = [f for f in ("generator", "generator_fraction", "generator_sampler") if getattr(a, f) is not None]
+    if not given:
+        return cfg
+    if a.resume:
+        p.error(f"--resume takes its config from {a.resume}/config.json; "
+                f"{', '.join('--' + f.replace('_', '-') for f in given)} cannot change it (use --continue)")
+    g = cfg.generator
+    path = str(pathlib.Path(a.generator).absolute()) if a.generator else g.path
+    if not path:
+        p.error("--generator-fraction / --generator-sampler need --generator DIR")
+    try:
+        sampler = tuple(loop.sampler_overrides(a.generator_sampler).items()) if a.generator_sampler is not None \
+            else g.sampler
+        g = dataclasses.replace(g, path=path, sampler=sampler,
+                                fraction=g.fraction if a.generator_fraction is None else a.generator_fraction)
+    except ValueError as e:
+        p.error(str(e))
+    return dataclasses.replace(cfg, generator=g)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,0 +1,211 @@
+"""envs.generated.GeneratorMixEnv (PPO with the generator in the loop, issue #16 item 4) and train.tracker's
+--generator options.
+
+One rollout of 4 envs in a library env and in a mixed env with fraction 0.5 (envs 0-1 generator-fed, 2-3
+library-fed; DR, pushes and noise on; the same key and actions), episodes capped at 3 steps so that auto-resets
+fall on replan steps (steps 3, 9) and between replans (step 6). Library-fed envs must equal the library env
+exactly (the fraction-0 case, run beside generator-fed envs in the same program); physics, rewards and dones of
+every env too (rewards compare with the library whatever the window reads). The generator is an untrained smoke
+model (zero velocity field: the plan is the noised linear prior, so the sampling keys show in the frames)."""
+
+import dataclasses
+import json
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs.config import EnvConfig, TerminationConfig
+from envs.generated import OBS_SALT, PLAN_SALT, GeneratorMixConfig, GeneratorMixEnv, generator_slots  # noqa: F401
+from envs.tracking import TrackingEnv
+from eval.policy import export_untrained_generator
+from heracles_jax import runlog
+from heracles_jax.generator import flow, loop
+from heracles_jax.generator.config import GeneratorConfig
+from heracles_jax.generator.dataset import NormStats
+from heracles_jax.motion import default_library
+from heracles_jax.motion import library as mlib
+from train import tracker
+
+N, G, STEPS = 4, 2, 9
+INF = float("inf")
+CFG = dataclasses.replace(EnvConfig.smoke(), max_episode_steps=3,
+                          termination=TerminationConfig(root_height=INF, root_tilt=INF, end_effector_height=INF))
+GCFG = GeneratorConfig.smoke()
+JOINTS = slice(12, 41)  # q_ref columns of a reference-window row: v 3, w 3, Rot6D 6, q 29
+REF_NOISE = CFG.randomization.ref_joint_pos + 1e-5
+
+
+@pytest.fixture(scope="module")
+def rollouts():
+    lib, _ = default_library()
+    gen = flow.init_train_state(GCFG, flow.make_optimizer(GCFG.train, 1), 0).params, NormStats.identity(GCFG)
+    lib_env, mix = TrackingEnv(CFG, N), GeneratorMixEnv(CFG, N, GCFG, fraction=0.5)
+    assert mix.slots(N) == G
+    probs = mlib.uniform_bin_probs(lib)
+    acts = 0.1 * jax.random.normal(jax.random.PRNGKey(1), (STEPS, N, mix.action_size))
+
+    def run(env, params):
+        reset, step = jax.jit(env.reset), jax.jit(env.step)
+        out = [reset(jax.random.PRNGKey(3), probs, params)]
+        for a in acts:
+            out.append(step(out[-1], a, probs, params))
+        return jax.device_get(out)
+
+    mp = mix.make_params(lib, *gen)
+    return dict(lib=lib, gen=gen, mix=mix, lib_states=run(lib_env, lib_env.make_params(lib)),
+                mix_states=run(mix, mp))
+
+
+def _expected_buffer(r: dict, s) -> dict:
+    """The moved plan function called directly on the state after a step (envs 0..G-1)."""
+    lib, mix = r["lib"], r["mix"]
+    frame = jnp.asarray(s.info["frame"][:G])
+    keys = jax.vmap(lambda k: jax.random.fold_in(k, PLAN_SALT))(jnp.asarray(s.info["rng"][:G]))
+    rs = loop.robot_state(jnp.asarray(s.data.qpos[:G]), np.asarray(mix.spec.qpos_adr))
+    out = loop.replan_buffer(r["gen"], GCFG, rs, lib, frame, mlib.clip_last_index(lib, frame), keys,
+                             GCFG.horizon_frames, mix.buffer_len)
+    return jax.device_get(out)
+
+
+def test_slots():
+    assert [generator_slots(64, f) for f in (0.0, 0.25, 0.5, 1.0)] == [0, 16, 32, 64]
+    assert generator_slots(4, 0.01) == 1 and generator_slots(4, 0.99) == 3
+    with pytest.raises(ValueError):
+        GeneratorMixConfig(fraction=1.5)
+
+
+def test_library_envs_equal_the_library_env(rollouts):
+    """Fraction 0's promise: same keys -> same observations, rewards, dones; and physics, rewards and dones
+    of the generator-fed envs too (the window does not change the physics, rewards compare with the library)."""
+    dones = 0
+    for a, b in zip(rollouts["lib_states"], rollouts["mix_states"]):
+        for k in a.obs:
+            np.testing.assert_allclose(b.obs[k][G:], a.obs[k][G:], atol=1e-5, err_msg=k)
+            if k != "ref_window":
+                np.testing.assert_allclose(b.obs[k], a.obs[k], atol=1e-5, err_msg=k)
+        np.testing.assert_allclose(b.reward, a.reward, atol=1e-5)
+        np.testing.assert_array_equal(b.done, a.done)
+        np.testing.assert_allclose(b.data.qpos, a.data.qpos, atol=1e-5)
+        for k in a.metrics:
+            np.testing.assert_allclose(b.metrics[k], a.metrics[k], atol=1e-5, err_msg=k)
+        dones += int(a.done.sum())
+    assert dones >= 2 * N  # the comparison crosses auto-resets
+
+
+def _window_reads(s, i: int, buf_joints: np.ndarray, ptr: int) -> None:
+    """Env i's ref_window obs reads buffer frames ptr .. ptr + W - 1 (up to the reference perturbation)."""
+    idx = np.clip(ptr + np.arange(CFG.window), 0, buf_joints.shape[0] - 1)
+    assert np.abs(s.obs["ref_window"][i, :, JOINTS] - buf_joints[idx]).max() <= REF_NOISE
+
+
+def test_generator_envs_read_plans(rollouts):
+    """Replan steps: the buffer is the plan for the robot's state (also right after an auto-reset: planned from
+    the new start); between replans the window advances in the buffer, and an env reset there reads its new
+    episode's library window, never the previous episode's plan. Library-fed envs never hold a plan."""
+    lib_states, states = rollouts["lib_states"], rollouts["mix_states"]
+    qadr = np.asarray(rollouts["mix"].spec.qpos_adr)
+    seen = set()
+    for k in range(1, STEPS + 1):
+        prev, s, tick = states[k - 1], states[k], k - 1
+        planned, done, buf = s.info["planned"], s.done.astype(bool), s.info["ref_buf"]
+        assert not planned[G:].any() and (s.info["tick"] == k).all()
+        if tick % 2 == 0:
+            exp = _expected_buffer(rollouts, s)
+            assert planned[:G].all() and (buf.ptr[:G] == 0).all()
+            for f in loop.REF_FIELDS:
+                np.testing.assert_allclose(getattr(buf, f)[:G], exp[f], rtol=1e-5, atol=1e-5, err_msg=f)
+            np.testing.assert_allclose(exp["joint_pos"][:, 0], s.data.qpos[:G][:, qadr], atol=1e-4)
+            for i in range(G):
+                _window_reads(s, i, exp["joint_pos"][i], 0)
+                seen.add("reset+replan" if done[i] else "replan")
+            assert np.abs(s.obs["ref_window"][:G] - lib_states[k].obs["ref_window"][:G]).max() > 0.1
+            continue
+        for i in range(G):
+            if done[i]:
+                assert not planned[i]
+                np.testing.assert_allclose(s.obs["ref_window"][i], lib_states[k].obs["ref_window"][i], atol=1e-5)
+                seen.add("reset between replans")
+            else:
+                assert planned[i] and buf.ptr[i] == prev.info["ref_buf"].ptr[i] + 1
+                np.testing.assert_array_equal(buf.joint_pos[i], prev.info["ref_buf"].joint_pos[i])
+                _window_reads(s, i, buf.joint_pos[i], int(buf.ptr[i]))
+    assert seen == {"replan", "reset+replan", "reset between replans"}
+
+
+def test_mix_metrics(rollouts):
+    m = rollouts["mix_states"][-1].metrics
+    np.testing.assert_allclose(m["mix/generator"], [1, 1, 0, 0])
+    np.testing.assert_allclose(m["mix/score_generator"].mean(), m["score"][:G].mean(), rtol=1e-6)
+    np.testing.assert_allclose(m["mix/score_library"].mean(), m["score"][G:].mean(), rtol=1e-6)
+
+
+def test_sampler_overrides():
+    assert loop.sampler_overrides("t_start=0.3, noise_scale=0,fixed_noise=on,steps=3") == dict(
+        t_start=0.3, noise_scale=0.0, fixed_noise=True, steps=3)
+    for bad in ("t_start", "nope=1", "steps=x", "t_start=2", "inpaint=maybe"):
+        with pytest.raises(ValueError):
+            loop.sampler_overrides(bad)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# train.tracker --generator (one compiled PPO iteration shared by the run and its continuation)
+
+GEN_ARGS = ["--generator-fraction", "0.5", "--generator-sampler", "t_start=0.5,noise_scale=0"]
+
+
+@pytest.fixture(scope="module")
+def generator_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("gen")
+    export_untrained_generator(d, "smoke")
+    return d
+
+
+@pytest.fixture(scope="module")
+def ft_run(tmp_path_factory, generator_dir):
+    out = tmp_path_factory.mktemp("ft") / "run"
+    tracker.main(["--envs", "4", "--iterations", "2", "--generator", str(generator_dir), *GEN_ARGS,
+                  "--out", str(out)])
+    return out
+
+
+def test_ppo_with_generator(ft_run, generator_dir):
+    conf = json.loads((ft_run / "config.json").read_text())
+    assert conf["generator"] == {"path": str(generator_dir.absolute()), "fraction": 0.5, "replan_every": 2,
+                                 "sampler": [["t_start", 0.5], ["noise_scale", 0.0]]}
+    rows = runlog.CsvLog(ft_run / "metrics.csv", resume=True).read()
+    assert list(rows["iteration"]) == [1, 2]
+    losses = [k for k in rows if k.startswith("loss/")]
+    assert losses and all(np.isfinite(rows[k]).all() for k in losses)
+    np.testing.assert_allclose(rows["env/mix/generator"], 0.5)
+    assert np.isfinite(rows["env/mix/score_generator"]).all() and np.isfinite(rows["env/mix/score_library"]).all()
+    assert tracker.config_from_dict(conf).generator.sampler == (("t_start", 0.5), ("noise_scale", 0.0))
+
+
+def test_continue_a_run_without_generator_with_one(ft_run, generator_dir, tmp_path):
+    """--continue SRC --generator: SRC's learner was trained without a generator (its config has none, as
+    checkpoints/tracker), the generator options are allowed changes and land in the new config.json."""
+    src = tmp_path / "src"
+    shutil.copytree(ft_run, src)
+    for name in ("config.json", "learner.json"):
+        d = json.loads((src / name).read_text())
+        (d["config"] if name == "learner.json" else d).pop("generator")
+        (src / name).write_text(json.dumps(d))
+    out = tmp_path / "ft2"
+    tracker.main(["--continue", str(src), "--generator", str(generator_dir), *GEN_ARGS, "--iterations", "3",
+                  "--out", str(out)])
+    assert json.loads((out / "config.json").read_text())["generator"]["fraction"] == 0.5
+    assert list(runlog.CsvLog(out / "metrics.csv", resume=True).read()["iteration"])[-1] == 3
+
+
+def test_generator_flags_errors(ft_run, generator_dir):
+    with pytest.raises(SystemExit):
+        tracker.parse(["--resume", str(ft_run), "--generator", str(generator_dir)])
+    with pytest.raises(SystemExit):
+        tracker.parse(["--generator-fraction", "0.5"])
+    with pytest.raises(SystemExit):
+        tracker.parse(["--generator", str(generator_dir), "--generator-sampler", "warm=1"])
+    a = tracker.parse(["--continue", str(ft_run), "--generator-fraction", "1"])  # keeps the run's generator
+    assert a.cfg.generator.fraction == 1.0 and a.cfg.generator.path == str(generator_dir.absolute())
