@@ -5,7 +5,7 @@
 # continued anywhere with `python -m train.tracker --continue DIR`. Runs live in $HJ (/tmp/hj): the next
 # call on the same warm machine resumes them exactly (`--resume`); a fresh machine continues the learner
 # state in $CONTINUE (default checkpoints/tracker).
-#   STAGES     any of: bench-warp bench-jax bench-train tracker generator gen-bg mjx-push fidelity (default: tracker)
+#   STAGES     any of: bench-warp bench-jax bench-train bench-brax tracker generator gen-bg mjx-push fidelity (default: tracker)
 #   ENVS       benchmark batch sizes (default "4096 16384");  IMPL  tracker impl (default warp)
 #   ITERS      tracker iterations target (default 100000: the time limit ends the run)
 #   DTYPE      tracker matmul dtype when it starts from $CONTINUE (default float32)
@@ -15,10 +15,12 @@
 #              give both a memory share (TRACKER_MEM, FT_MEM: 0.4 each)
 #   GEN_ARGS   arguments of `train.generator` for the generator stage (an --out under $HJ)
 #   BENCH_VARIANTS  0: bench-train times only float32/TF32 (no exact-encoder and bf16 lines)
+#   BRAX_STEPS env-step budget of bench-brax, brax PPO and ours each (default 100000000)
 #   GEN_SET    the generator runs of the gen-bg stage (scripts/gpu_generators.sh: main | ablations)
 #   GEN_LIMIT  seconds for gen-bg (runs beside the tracker on the same GPU, with its own memory share)
 #   FID_ARGS   arguments of `eval.plan_fidelity` for the fidelity stage
-#   MJX_TRACKER / MJX_GEN  the policy file and generator of the mjx-push stage (default: the shipped ones)
+#   MJX_TRACKER / MJX_GEN  the policy file and generator of the mjx-push stage (default: the shipped ones);
+#              MJX_LIMIT caps its seconds
 #   FID        0: gen-bg runs skip their fidelity tables
 set -u
 T0=$(date +%s); BUDGET=${BUDGET:-560}; HJ=${HJ:-/tmp/hj}
@@ -76,6 +78,14 @@ for stage in ${STAGES:-tracker}; do
           >> "$R/bench-train.log" 2>&1
       fi
       grep '^{' "$R/bench-train.log" | tee -a "$R/bench.jsonl" ;;
+    bench-brax)
+      # brax PPO on our env (envs/brax_env.py), then our PPO at the same budget: JSON lines, curve.csv/png in
+      # $R/brax; our run's checkpoint, learner state and policy are dropped (the curve is the result)
+      timeout $(( $(left) - 30 )) python3 -m train.bench_brax --envs 16384 --impl "${IMPL:-warp}" \
+        --motions data_cache/train_real.npz --steps ${BRAX_STEPS:-100000000} --ours --out "$R/brax" \
+        > "$R/bench-brax.log" 2>&1
+      echo "bench-brax rc=$?"; rm -rf "$R/brax/ours/ckpt" "$R"/brax/ours/learner.* "$R/brax/ours/policy.msgpack"
+      grep '^{' "$R/bench-brax.log" | tee -a "$R/bench.jsonl" ;;
     tracker)
       if [ -f "$HJ/tracker/config.json" ]; then args=(--resume "$HJ/tracker")
       else args=(--continue "${CONTINUE:-checkpoints/tracker}" --out "$HJ/tracker" --impl "${IMPL:-warp}"
@@ -106,7 +116,8 @@ for stage in ${STAGES:-tracker}; do
       # issue #16: CR vs push size (full set, 16 direction draws per window and size), tracker vs Heracles,
       # plus the unpushed full and fall-and-recovery rows for the CPU-vs-MJX agreement
       G=${MJX_GEN:-checkpoints/generator}; P=${MJX_TRACKER:-checkpoints/tracker/policy.msgpack}
-      timeout $(( $(left) - 20 )) python3 -m eval.mjx_eval --method "iFSQ=$P" --method "Heracles=$P+$G" \
+      ml=$(( $(left) - 20 )); [ -n "${MJX_LIMIT:-}" ] && [ "$MJX_LIMIT" -lt "$ml" ] && ml=$MJX_LIMIT
+      timeout "$ml" python3 -m eval.mjx_eval --method "iFSQ=$P" --method "Heracles=$P+$G" \
         --motions data_cache/test_real.npz --impl "${IMPL:-warp}" --envs 16384 --sets full fall_recovery \
         --push-sweep 0 0.25 0.5 0.75 1 1.25 1.5 1.75 2 --push-repeats "${PUSH_REPEATS:-16}" \
         --out "$R/mjx_push" > "$R/mjx_push.log" 2>&1
