@@ -6,8 +6,8 @@
 #   GEN_SET=main   small + time-to-target condition (the candidate), and its control without it
 #   GEN_SET=more   gpu-size + condition (hypothesis b), the Tab. 6 ablations of the candidate
 #   GEN_SET=tab6   the Tab. 6 ablations of the shipped recipe (small, 30k x 512; w/o warm start is the control
-#                  run sampled without it) and their control, then a
-#                  longer time-conditioned small run and the gpu-size one (hypothesis b)
+#                  run sampled without it) and their control, then the gpu-size time-conditioned one
+#                  (hypothesis b; its weights are over the 12 MB return limit: fidelity table only)
 set -u
 HJ=${HJ:-/tmp/hj}
 M=data_cache/train_real.npz
@@ -41,7 +41,6 @@ case ${GEN_SET:-main} in
     FID=0 train base "${R6[@]}"
     FID=0 train nonoise "${R6[@]}" --no-noisy-state
     FID=0 train nokin "${R6[@]}" --no-kin-weighting
-    train small_ct100 --preset small --cond-time --steps 100000 --batch-size 512
     train gpu_ct --preset gpu --cond-time --steps 50000 --batch-size 256 ;;
   *) echo "unknown GEN_SET ${GEN_SET}" ;;
 esac
