@@ -39,7 +39,7 @@ pack() {
     # everything but checkpoints and the learner parts (returned beside the tarball), files under 12 MB
     # (tracker_ft: no policy.msgpack, its learner state ft_learner.* holds the actor and normalizer)
     skip=(); [ "$name" = tracker_ft ] && skip=(! -name policy.msgpack)
-    (cd "$run" && find . -maxdepth 1 -type f -size -12M ! -name 'learner.*' "${skip[@]}" -exec cp {} "$R/$name/" \;)
+    (cd "$run" && find . -maxdepth 1 -type f -size -12M ! -name 'learner.*' ${skip[@]+"${skip[@]}"} -exec cp {} "$R/$name/" \;)
     find "$run" -maxdepth 1 -type f -size +12M -exec ls -la {} \; > "$R/$name/not_returned.txt"
     du -sh "$run"/ckpt* "$run"/checkpoints* 2>/dev/null > "$R/$name/checkpoint_sizes.txt"
   done
