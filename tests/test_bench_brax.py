@@ -1,0 +1,66 @@
+"""train/bench_brax.py without training: the device_put_replicated shim (brax #671), the PPO arguments taken
+from our PPOConfig, brax networks of our sizes with our normalization conventions, the step budget and the
+compile-excluded rate. brax PPO itself is not trained here: its CPU smoke (`python -m train.bench_brax --envs
+16 --steps 2000`) compiles for about 2.5 minutes, over this suite's budget for one test (README, Benchmarks)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.training.acme import running_statistics as rs
+
+from heracles_jax import networks
+from train import bench_brax
+from train.ppo_math import PPOConfig
+
+
+def test_device_put_replicated_shim():
+    from brax.training.agents.ppo import train as brax_ppo
+
+    bench_brax.install_device_put_replicated_shim()
+    devices = jax.local_devices()[:1]
+    out = jax.device_put_replicated({"a": 1.5, "b": jnp.arange(3.0)}, devices)
+    assert out["a"].shape == (1,) and out["b"].shape == (1, 3)
+    np.testing.assert_array_equal(out["b"][0], [0.0, 1.0, 2.0])
+    assert not out["a"].weak_type  # a python scalar in: not weak-typed out (else an evaluation compiles twice)
+    assert out["b"].sharding.mesh.axis_names == (brax_ppo._PMAP_AXIS_NAME,)  # the axis brax's pmap returns
+
+
+def test_ppo_kwargs_follow_our_config():
+    p = PPOConfig.gpu()
+    kw = bench_brax.brax_ppo_kwargs(p, 16384, 500)
+    assert kw["batch_size"] * kw["num_minibatches"] == 16384  # one rollout of all envs per update
+    assert (kw["unroll_length"], kw["num_minibatches"], kw["num_updates_per_batch"]) == (24, 4, 5)
+    assert (kw["discounting"], kw["gae_lambda"], kw["clipping_epsilon"], kw["clipping_epsilon_value"]) == (
+        p.gamma, p.gae_lambda, p.clip_eps, p.clip_eps)
+    assert (kw["entropy_cost"], kw["learning_rate"], kw["desired_kl"], kw["max_grad_norm"]) == (
+        p.entropy_coef, p.actor_lr, p.kl_target, p.max_grad_norm)
+    assert kw["learning_rate_schedule"] == "ADAPTIVE_KL" and kw["vf_loss_coefficient"] == 2.0 * p.value_loss_coef
+    with pytest.raises(ValueError, match="multiple of the 4 minibatches"):
+        bench_brax.brax_ppo_kwargs(p, 18, 500)
+
+
+def test_networks_have_our_sizes_and_normalization():
+    net, p = networks.TrackerNetConfig.gpu(), PPOConfig()
+    obs_size = {"state": (1340,), "privileged_state": (200,)}
+    nets = bench_brax.network_factory(net, p)(obs_size, 29, rs.normalize)
+    params = nets.policy_network.init(jax.random.PRNGKey(0))
+    kernels = [x.shape for x in jax.tree.leaves(params) if x.ndim == 2]
+    assert sorted(kernels) == sorted([(1340, 512), (512, 256), (256, 128), (128, 29)])
+    assert params["params"]["std_logparam"]["log_value"].shape == (29,)  # learned log std, init 0
+    np.testing.assert_array_equal(params["params"]["std_logparam"]["log_value"], net.init_log_std)
+    value = nets.value_network.init(jax.random.PRNGKey(1))
+    assert sorted(x.shape for x in jax.tree.leaves(value) if x.ndim == 2) == sorted(
+        [(200, 512), (512, 256), (256, 128), (128, 1)])
+    stats = rs.init_state({"x": jnp.zeros(2)}).replace(std={"x": jnp.array([1e-4, 1.0])})
+    pre = bench_brax._our_normalization(rs.normalize, p.obs_std_min, p.obs_clip)
+    y = pre({"x": jnp.array([1e-3, 7.0])}, stats)["x"]
+    np.testing.assert_allclose(y, [0.1, 5.0], rtol=1e-6)  # std floored at 1e-2, clipped at 5
+
+
+def test_budget_and_rate():
+    assert bench_brax.budget(2000, 16 * 24) == (6, 6)
+    assert bench_brax.budget(100_000_000, 16384 * 24) == (255, 5)  # 100.3 M env steps for both trainers
+    assert bench_brax.budget(1, 100) == (2, 2)
+    rate, compile_s = bench_brax.steady_rate([100, 200, 300], [50.0, 51.0, 52.0])
+    assert rate == 100.0 and compile_s == 49.0
