@@ -109,3 +109,31 @@ class LibraryPlanner:
 
     def __call__(self, sim_row: np.ndarray, clip_win: np.ndarray, t: int, seed: int) -> np.ndarray:
         return clip_win[window_indices(t, clip_win.shape[0], self.horizon_frames + 1)]
+
+
+class GatedPlanner:
+    """Diagnostic (not the paper's method, which has no mode switch): the generator replans only while the
+    robot is off the reference — root height error > `height` m or root tilt/heading angle > `tilt` rad to the
+    library frame at t — and the library frames are the plan otherwise. Tells whether plans hurt near the
+    reference or far from it (README, "Plan fidelity"). `used` / `calls` count the generator's share."""
+
+    def __init__(self, planner: PlannerLike, observer: Observer, height: float, tilt: float):
+        self.planner, self.height, self.tilt = planner, float(height), float(tilt)
+        self.horizon_frames = planner.horizon_frames
+        self.library = LibraryPlanner(planner.horizon_frames)
+        self.layout = observer.sim_layout
+        self.used = self.calls = 0
+
+    def off_reference(self, sim_row: np.ndarray, ref_row: np.ndarray) -> bool:
+        qpos = np.asarray(self.layout.unpack(jnp.asarray(sim_row))["qpos"], np.float64)
+        ref = np.asarray(ref_row, np.float64)  # WIN row: root_pos 3, root_quat 4, ...
+        dot = abs(float(np.dot(qpos[3:7], ref[3:7]) / (np.linalg.norm(qpos[3:7]) * np.linalg.norm(ref[3:7]))))
+        angle = 2.0 * np.arccos(min(1.0, dot))
+        return abs(qpos[2] - ref[2]) > self.height or angle > self.tilt
+
+    def __call__(self, sim_row: np.ndarray, clip_win: np.ndarray, t: int, seed: int) -> np.ndarray:
+        self.calls += 1
+        if self.off_reference(sim_row, clip_win[min(t, clip_win.shape[0] - 1)]):
+            self.used += 1
+            return self.planner(sim_row, clip_win, t, seed)
+        return self.library(sim_row, clip_win, t, seed)

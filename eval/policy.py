@@ -8,7 +8,8 @@ A method is a tracker, optionally driven by a generator (Heracles mode). On the 
 e.g. `iFSQ=checkpoints/tracker/policy.msgpack`, `Heracles=ckpt/tracker/policy.msgpack+ckpt/generator`,
 `w/o warm start=ckpt/tracker/policy.msgpack+ckpt/generator@warm_start=0`. Options override the generator's
 sampler (warm_start, inpaint, noise_scale, steps, t_start, fixed_noise) or the closed loop (replan_every,
-lookahead).
+lookahead; gate_height / gate_tilt: the diagnostic eval.heracles.GatedPlanner, generator only off the
+reference).
 
 Either part may be an exported ONNX graph (`python -m eval.export`, run by onnxruntime; `eval.onnx_policy`):
 `iFSQ-onnx=onnx:policy.onnx`, `Heracles-onnx=onnx:policy.onnx+onnx:generator.onnx` (a path ending in
@@ -29,7 +30,7 @@ import numpy as np
 from heracles_jax import checkpoint
 
 SAMPLER_KEYS = ("warm_start", "inpaint", "noise_scale", "steps", "t_start", "fixed_noise")
-LOOP_KEYS = ("replan_every", "lookahead")
+LOOP_KEYS = ("replan_every", "lookahead", "gate_height", "gate_tilt")  # gate_*: eval.heracles.GatedPlanner
 ONNX_PREFIX = "onnx:"
 
 

@@ -131,3 +131,30 @@ def test_35d_generator_in_the_loop(env, tmp_path):
     np.testing.assert_allclose(her_w[0::2, 0, J], lib_w[0::2, 0, J], atol=1e-5)
     # 35-D: no root position in the state; the plan's root follows the reference velocity into m's position
     np.testing.assert_allclose(her_w[1::2, -1, :3], lib_w[1::2, -1, :3], atol=1e-4)
+
+
+class _Marked:
+    """A planner whose plans are recognisable (every value 7)."""
+
+    horizon_frames = 10
+
+    def __call__(self, sim_row, clip_win, t, seed):
+        return np.full((11, WIN.size), 7.0, np.float32)
+
+
+def test_gated_planner_switches_on_the_root_deviation(env):
+    base, *_rest, clips = env
+    clip = clips[0]
+    sim = np.empty(base.observer.sim_layout.size, np.float32)
+    base._set_state(clip, 5)  # the robot exactly on the reference at frame 5
+    base.observer.sim_row(base.data, sim)
+    near = hz.GatedPlanner(_Marked(), base.observer, height=0.05, tilt=0.2)
+    np.testing.assert_array_equal(near(sim, clip.win, 5, 0), hz.LibraryPlanner(10)(sim, clip.win, 5, 0))
+    lifted = sim.copy()
+    lifted[2] += 0.1  # qpos[2]: the root 0.1 m above the reference
+    assert (near(lifted, clip.win, 5, 0) == 7.0).all()
+    assert (near.used, near.calls) == (1, 2)
+    always = hz.GatedPlanner(_Marked(), base.observer, height=-1.0, tilt=-1.0)
+    assert (always(sim, clip.win, 5, 0) == 7.0).all()
+    spec = policy.parse_method("H=a+b@gate_height=0.1,gate_tilt=0.3")
+    assert (spec.option("gate_height"), spec.option("gate_tilt")) == (0.1, 0.3)
