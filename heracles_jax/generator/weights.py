@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import os
 import pathlib
 from collections.abc import Callable
 from typing import Any
@@ -136,7 +137,7 @@ def cached_raw_weights(x: np.ndarray, cfg: GeneratorConfig, cache_dir: Any = Non
             return w, str(path)
     w = raw_kinematic_weights(x, cfg.state_dim, cfg.data.fd_delta, progress=progress)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
+    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")  # per process: parallel test workers may race
     np.savez(tmp, weights=w)
     tmp.replace(path)
     return w, str(path)
