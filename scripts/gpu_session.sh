@@ -20,7 +20,7 @@
 #   GEN_LIMIT  seconds for gen-bg (runs beside the tracker on the same GPU, with its own memory share)
 #   FID_ARGS   arguments of `eval.plan_fidelity` for the fidelity stage
 #   MJX_TRACKER / MJX_GEN  the policy file and generator of the mjx-push stage (default: the shipped ones);
-#              MJX_LIMIT caps its seconds
+#              MJX_LIMIT caps its seconds, MJX_ENVS its batch, MJX_IMPL its impl
 #   FID        0: gen-bg runs skip their fidelity tables
 set -u
 T0=$(date +%s); BUDGET=${BUDGET:-560}; HJ=${HJ:-/tmp/hj}
@@ -120,7 +120,7 @@ for stage in ${STAGES:-tracker}; do
       G=${MJX_GEN:-checkpoints/generator}; P=${MJX_TRACKER:-checkpoints/tracker/policy.msgpack}
       ml=$(( $(left) - 20 )); [ -n "${MJX_LIMIT:-}" ] && [ "$MJX_LIMIT" -lt "$ml" ] && ml=$MJX_LIMIT
       timeout "$ml" python3 -m eval.mjx_eval --method "iFSQ=$P" --method "Heracles=$P+$G" \
-        --motions data_cache/test_real.npz --impl "${IMPL:-warp}" --envs 16384 --sets full fall_recovery \
+        --motions data_cache/test_real.npz --impl "${MJX_IMPL:-${IMPL:-warp}}" --envs "${MJX_ENVS:-16384}" --sets full fall_recovery \
         --push-sweep 0 0.25 0.5 0.75 1 1.25 1.5 1.75 2 --push-repeats "${PUSH_REPEATS:-16}" \
         --out "$R/mjx_push" > "$R/mjx_push.log" 2>&1
       echo "mjx-push rc=$?"; tail -n 25 "$R/mjx_push.log" ;;
