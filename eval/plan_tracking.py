@@ -8,8 +8,8 @@ each `--categories` category; per control step t, 29-joint L2 distances of
 - the robot's next pose q(t+1) to the frame the tracker was shown for t+1 (window row 1 at step t),
 - q(t+1) to the library frame t+1,
 - that shown frame to the current pose q(t) (how far the reference asks the robot to move),
-averaged over every step of every window. For a tracker alone the shown frame is the library's. Writes a
-markdown table and JSON into --out.
+averaged over every step of every window, and the joints with the largest mean offset q − library. For a
+tracker alone the shown frame is the library's. Writes a markdown table and JSON into --out.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ import numpy as np  # noqa: E402
 
 from eval.observe import FRAME, WIN  # noqa: E402
 from eval.sets import ClipRef  # noqa: E402
+from heracles_jax import robot  # noqa: E402
 
 COLUMNS = ("cr", "to_shown", "to_library", "shown_step")
 
@@ -45,7 +46,15 @@ def step_distances(qpos_joints: np.ndarray, windows: np.ndarray, library_joints:
     shown = windows[:n, 1, WIN.slices()["joint_pos"][0]]
     return dict(to_shown=np.linalg.norm(qpos_joints[1:] - shown, axis=1),
                 to_library=np.linalg.norm(qpos_joints[1:] - library_joints[1:n + 1], axis=1),
-                shown_step=np.linalg.norm(shown - qpos_joints[:n], axis=1))
+                shown_step=np.linalg.norm(shown - qpos_joints[:n], axis=1),
+                joint_offset=qpos_joints[1:] - library_joints[1:n + 1])
+
+
+def largest_offsets(offsets: np.ndarray, names: Sequence[str], k: int = 6) -> list[tuple[str, float, float]]:
+    """The k joints with the largest mean offset to the library, (name, mean, rms) in rad."""
+    mean, rms = offsets.mean(0), np.sqrt(np.square(offsets).mean(0))
+    order = np.argsort(-np.abs(mean))[:k]
+    return [(names[i], float(mean[i]), float(rms[i])) for i in order]
 
 
 def measure(session, spec, clips: Sequence[ClipRef]) -> dict[str, float]:
@@ -54,7 +63,7 @@ def measure(session, spec, clips: Sequence[ClipRef]) -> dict[str, float]:
     r = session.runner(spec, clips[0])
     adr = np.asarray(r.observer.spec.qpos_adr)
     jf = FRAME.slices()["joint_pos"][0]
-    parts: dict[str, list] = {k: [] for k in COLUMNS[1:]}
+    parts: dict[str, list] = {k: [] for k in (*COLUMNS[1:], "joint_offset")}
     crs = []
     for c in clips:
         res = r.run(c, RolloutConfig(record=True, record_windows=True))
@@ -62,7 +71,9 @@ def measure(session, spec, clips: Sequence[ClipRef]) -> dict[str, float]:
         for k, v in step_distances(q, res["windows"], c.frames[:, jf]).items():
             parts[k].append(v)
         crs.append(res["cr"])
-    return dict(cr=float(np.mean(crs)), **{k: float(np.mean(np.concatenate(v))) for k, v in parts.items()})
+    offsets = np.concatenate(parts.pop("joint_offset"))
+    return dict(cr=float(np.mean(crs)), **{k: float(np.mean(np.concatenate(v))) for k, v in parts.items()},
+                largest_joint_offsets=largest_offsets(offsets, robot.JOINT_NAMES))
 
 
 def table(rows: dict[str, dict]) -> str:
@@ -71,6 +82,10 @@ def table(rows: dict[str, dict]) -> str:
     for name, r in rows.items():
         lines.append(f"| {name} | {100 * r['cr']:.1f} % | {r['to_shown']:.3f} rad | {r['to_library']:.3f} rad "
                      f"| {r['shown_step']:.3f} rad |")
+    lines.append("\nLargest mean joint offsets to the library, robot − reference (mean / rms, rad):\n")
+    for name, r in rows.items():
+        top = ", ".join(f"{j.removesuffix('_joint')} {m:+.2f} / {q:.2f}" for j, m, q in r["largest_joint_offsets"])
+        lines.append(f"- {name}: {top}")
     return "\n".join(lines) + "\n"
 
 
