@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from eval.observe import WIN, Observer, win_frames, window_indices
+from heracles_jax import rotations as rot
 from heracles_jax.generator import flow
 from heracles_jax.generator.loop import buffer_length  # noqa: F401  (re-exported: eval.rollout uses hz.buffer_length)
 from heracles_jax.generator.state import RobotState
@@ -125,11 +126,10 @@ class GatedPlanner:
         self.used = self.calls = 0
 
     def off_reference(self, sim_row: np.ndarray, ref_row: np.ndarray) -> bool:
-        qpos = np.asarray(self.layout.unpack(jnp.asarray(sim_row))["qpos"], np.float64)
-        ref = np.asarray(ref_row, np.float64)  # WIN row: root_pos 3, root_quat 4, ...
-        dot = abs(float(np.dot(qpos[3:7], ref[3:7]) / (np.linalg.norm(qpos[3:7]) * np.linalg.norm(ref[3:7]))))
-        angle = 2.0 * np.arccos(min(1.0, dot))
-        return abs(qpos[2] - ref[2]) > self.height or angle > self.tilt
+        qpos = np.asarray(self.layout.unpack(np.asarray(sim_row))["qpos"], np.float64)
+        ref = WIN.unpack(np.asarray(ref_row, np.float64))
+        angle = float(rot.quat_angle_error(qpos[3:7], ref["root_quat"]))
+        return abs(qpos[2] - ref["root_pos"][2]) > self.height or angle > self.tilt
 
     def __call__(self, sim_row: np.ndarray, clip_win: np.ndarray, t: int, seed: int) -> np.ndarray:
         self.calls += 1

@@ -16,6 +16,7 @@ from eval import policy
 from eval.observe import FRAME, WIN
 from eval.rollout import RolloutConfig, Runner
 from eval.sets import clip_refs
+from heracles_jax import rotations as rot
 from heracles_jax.generator.transformer import make_model
 from heracles_jax.motion import library, synthetic
 
@@ -154,6 +155,11 @@ def test_gated_planner_switches_on_the_root_deviation(env):
     lifted[2] += 0.1  # qpos[2]: the root 0.1 m above the reference
     assert (near(lifted, clip.win, 5, 0) == 7.0).all()
     assert (near.used, near.calls) == (1, 2)
+    tilted = sim.copy()
+    turn = np.array([np.cos(0.15), np.sin(0.15), 0.0, 0.0])  # 0.3 rad about the root's x axis
+    tilted[3:7] = rot.quat_mul(tilted[3:7].astype(np.float64), turn)  # qpos[3:7]: the root orientation
+    assert (near(tilted, clip.win, 5, 0) == 7.0).all()
+    assert not hz.GatedPlanner(_Marked(), base.observer, height=0.05, tilt=0.35).off_reference(tilted, clip.win[5])
     always = hz.GatedPlanner(_Marked(), base.observer, height=-1.0, tilt=-1.0)
     assert (always(sim, clip.win, 5, 0) == 7.0).all()
     spec = policy.parse_method("H=a+b@gate_height=0.1,gate_tilt=0.3")
