@@ -152,12 +152,11 @@ class BatchRunner:
 
     def _replan(self, state, t, lib, batch: Batch, gen):
         """The generator writes every env's reference buffer (eval.heracles.Planner + fill_buffer)."""
+        cfg = self.generator.cfg
         rs = loop.robot_state(state.data.qpos, self._qadr)
         frame, last = batch.start + t, batch.start + batch.length - 1
-        target = loop.target_frames(lib, frame, last, self.lookahead)
-        frames = loop.plan_frames(gen, self.generator.cfg, rs, target, batch.seed, t,
-                                  float(max(self.lookahead, 1)))
-        frames = loop.with_library_tail(frames, lib, frame + self.horizon + 1, last, self.env.buffer_len)
+        frames = loop.replan_buffer(gen, cfg, rs, lib, frame, last, loop.episode_keys(cfg, batch.seed, t),
+                                    self.lookahead, self.env.buffer_len)
         return self.env.set_reference_buffer(state, frames)
 
     def _chunk_fn(self, params, tparams, gen, batch: Batch, state, t0):

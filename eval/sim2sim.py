@@ -38,7 +38,7 @@ import time  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 
 from eval import parallel, trajectories  # noqa: E402
-from eval.policy import MethodSpec, generator_file, is_onnx, parse_method, tracker_file  # noqa: E402
+from eval.policy import ONNX_PREFIX, MethodSpec, generator_file, is_onnx, parse_method, tracker_file  # noqa: E402
 from eval.rollout import RolloutConfig  # noqa: E402
 from eval.sets import PushConfig, add_protocol_args, build_sets, stable_seed  # noqa: E402
 from heracles_jax import cli  # noqa: E402
@@ -118,7 +118,7 @@ def train_smoke(runs_dir: str | pathlib.Path, tracker_iterations: int = SMOKE_TR
 
 def _missing_folder(path: str) -> bool:
     """A checkpoint given as a folder (no file suffix) that does not exist: a baseline not trained yet."""
-    p = pathlib.Path(path.removeprefix("onnx:"))
+    p = pathlib.Path(path.removeprefix(ONNX_PREFIX))
     return not p.suffix and not p.exists()
 
 

@@ -59,12 +59,10 @@ def plan_frames_keyed(gen: tuple[Any, Any], cfg: GeneratorConfig, rs: RobotState
     return {k: getattr(out, k).astype(jnp.float32) for k in REF_FIELDS}
 
 
-def plan_frames(gen: tuple[Any, Any], cfg: GeneratorConfig, rs: RobotState, target: RefFrames, seed: jax.Array,
-                t: jax.Array, lookahead: float) -> dict[str, jax.Array]:
-    """`plan_frames_keyed` with the evaluators' keys: `flow.episode_key(seed, t)` of each env's job seed
-    (seed (n,)) at control step t (as eval.heracles.Planner)."""
-    keys = jax.vmap(lambda s: flow.episode_key(s, t, cfg.sampler))(seed)
-    return plan_frames_keyed(gen, cfg, rs, target, keys, lookahead)
+def episode_keys(cfg: GeneratorConfig, seed: jax.Array, t: jax.Array) -> jax.Array:
+    """The evaluators' sampling keys (as eval.heracles.Planner): `flow.episode_key(seed, t)` of each env's
+    job seed (seed (n,)) at control step t -> (n, 2)."""
+    return jax.vmap(lambda s: flow.episode_key(s, t, cfg.sampler))(seed)
 
 
 def with_library_tail(frames: dict[str, jax.Array], lib: mlib.MotionLibrary, first: jax.Array,
