@@ -44,10 +44,9 @@ def step_distances(qpos_joints: np.ndarray, windows: np.ndarray, library_joints:
     """Per-step distances of one rollout: qpos_joints (n, 29), windows (n, W, 71), library_joints (n, 29)."""
     n = len(qpos_joints) - 1
     shown = windows[:n, 1, WIN.slices()["joint_pos"][0]]
-    return dict(to_shown=np.linalg.norm(qpos_joints[1:] - shown, axis=1),
-                to_library=np.linalg.norm(qpos_joints[1:] - library_joints[1:n + 1], axis=1),
-                shown_step=np.linalg.norm(shown - qpos_joints[:n], axis=1),
-                joint_offset=qpos_joints[1:] - library_joints[1:n + 1])
+    offset = qpos_joints[1:] - library_joints[1:n + 1]
+    return dict(to_shown=np.linalg.norm(qpos_joints[1:] - shown, axis=1), to_library=np.linalg.norm(offset, axis=1),
+                shown_step=np.linalg.norm(shown - qpos_joints[:n], axis=1), joint_offset=offset)
 
 
 def largest_offsets(offsets: np.ndarray, names: Sequence[str], k: int = 6) -> list[tuple[str, float, float]]:
