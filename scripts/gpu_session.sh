@@ -12,7 +12,7 @@
 #   TRACKER_FLAGS  more train.tracker flags when it starts from $CONTINUE (e.g. --critic-lr-fixed)
 #   FT_FLAGS   when set, the tracker stage also runs a second continuation from $CONTINUE beside the first,
 #              into $HJ/tracker_ft with these flags (its learner state comes back as ft_learner.*);
-#              give both a memory share (TRACKER_MEM, FT_MEM: 0.4 each)
+#              give both a memory share (TRACKER_MEM, FT_MEM: 0.4 each); a warm machine resumes it exactly
 #   GEN_ARGS   arguments of `train.generator` for the generator stage (an --out under $HJ)
 #   BENCH_VARIANTS  0: bench-train times only float32/TF32 (no exact-encoder and bf16 lines)
 #   BRAX_STEPS env-step budget of bench-brax, brax PPO and ours each (default 100000000); BRAX_IMPL its impl, BRAX_ENVS its batch
@@ -95,8 +95,9 @@ for stage in ${STAGES:-tracker}; do
       tl=$(( $(left) - ${RESERVE:-45} ))
       FT_PID=""
       if [ -n "${FT_FLAGS:-}" ]; then  # a second run beside it from the same start (e.g. --generator ...)
-        XLA_PYTHON_CLIENT_MEM_FRACTION=${FT_MEM:-0.4} timeout $(( tl + 40 )) python3 -m train.tracker \
-          --continue "${CONTINUE:-checkpoints/tracker}" --out "$HJ/tracker_ft" --impl "${IMPL:-warp}" $FT_FLAGS \
+        if [ -f "$HJ/tracker_ft/config.json" ]; then ft=(--resume "$HJ/tracker_ft")
+        else ft=(--continue "${CONTINUE:-checkpoints/tracker}" --out "$HJ/tracker_ft" --impl "${IMPL:-warp}" $FT_FLAGS); fi
+        XLA_PYTHON_CLIENT_MEM_FRACTION=${FT_MEM:-0.4} timeout $(( tl + 40 )) python3 -m train.tracker "${ft[@]}" \
           --iterations "${ITERS:-100000}" --time-limit "$tl" >> "$R/train_ft.log" 2>&1 &
         FT_PID=$!
       fi

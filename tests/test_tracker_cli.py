@@ -192,3 +192,22 @@ def test_continue_from_a_deploy_only_folder_warm_starts_the_actor(tmp_path, monk
     (src / "policy.msgpack").unlink()
     with pytest.raises(SystemExit, match="neither learner.json nor policy.msgpack"):
         tracker.warm_start_from_policy(a.cfg, init_fn, src)
+
+
+def test_export_policy_from_learner_state_matches_the_runs_own(tmp_path, monkeypatch):
+    # train.export_policy rebuilds the deploy file of a run that brought back only its learner state:
+    # the same actor params, normalizer and config as the file the run wrote itself
+    from train import export_policy
+
+    monkeypatch.setattr(tracker, "build", _toy_build)
+    a = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "3", "--out", str(tmp_path / "r")])
+    tracker.train(a.cfg, a.out, quiet=True)
+    own = checkpoint.load_policy(a.out / "policy.msgpack")
+    path = export_policy.export_from_learner(a.out, tmp_path / "exported.msgpack")
+    new = checkpoint.load_policy(path)
+    assert new[2] == own[2]
+    for x, y in zip(jax.tree.leaves(own[:2]), jax.tree.leaves(new[:2]), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    (a.out / "learner.json").unlink()
+    with pytest.raises(SystemExit, match="no learner.json"):
+        export_policy.export_from_learner(a.out)

@@ -208,8 +208,10 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
           overwrite: bool = False, time_limit: float | None = None,
           continue_from: pathlib.Path | None = None) -> Any:
     """Run, resume (`resume`: exact, from out/ckpt) or continue (`continue_from`: a folder with a learner
-    state, e.g. checkpoints/tracker) PPO into `out`. `time_limit` (s) stops after the first iteration that
-    ends past it, with a checkpoint, the learner state and the exported policy."""
+    state, e.g. checkpoints/tracker) PPO into `out`. `time_limit` (s, counted from this call: building and
+    compiling included) stops after the first iteration that ends past it, with a checkpoint, the learner
+    state and the exported policy."""
+    t_call = time.perf_counter()
     continue_from = None if continue_from is None else pathlib.Path(continue_from)
     ckpt_dir = out / "ckpt"
     _prepare_out(out, resume, overwrite, continue_from)
@@ -230,7 +232,7 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
     for it in range(start, cfg.iterations):
         ts, m = iteration_fn(ts)
         done = it + 1
-        out_of_time = time_limit is not None and time.perf_counter() - t_start > time_limit
+        out_of_time = time_limit is not None and time.perf_counter() - t_call > time_limit
         if done % cfg.log_every == 0 or done == cfg.iterations or done == start + 1 or out_of_time:
             m = jax.device_get(m)
             if usage is not None:
@@ -323,7 +325,8 @@ def parse(argv: list[str] | None = None) -> Args:
                    help="override the generator's sampler, e.g. t_start=0.3,noise_scale=0 (SamplerConfig fields)")
     p.add_argument("--overwrite", action="store_true", help="start over in an --out that holds a run")
     p.add_argument("--time-limit", type=float, default=None, metavar="S",
-                   help="stop (with a checkpoint) after the first iteration that ends S seconds into the run")
+                   help="stop (with a checkpoint) after the first iteration that ends S seconds after the start "
+                        "(building and compiling count: a wall-clock budget)")
     a = p.parse_args(argv)
     if a.time_limit is not None and a.time_limit < 0:
         p.error(f"--time-limit must be >= 0 seconds, got {a.time_limit}")
