@@ -4,6 +4,8 @@
 # checkout on PYTHONPATH. Usage:  source scripts/device_setup.sh
 # Files an earlier copy call parked in /tmp/carry (`cp --parents` of ignored paths: .whl/, data caches) are
 # restored into the checkout first, so that one call's upload stays under 64 MiB.
+# .whl/ = ../shared/device/make-wheels.sh (mujoco, mujoco-mjx, ...) plus, for the bench-brax stage (the machine
+# has no brax): pip download --no-deps -d .whl brax==0.14.2 jaxopt ml-collections   (0.6 MB)
 [ -d /tmp/carry ] && cp -rn /tmp/carry/. ./
 if [ ! -f /tmp/site/.heracles-installed ]; then
   if ls /tmp/warp_part_* >/dev/null 2>&1; then
@@ -18,3 +20,4 @@ export PYTHONUNBUFFERED=1
 export JAX_COMPILATION_CACHE_DIR=/tmp/hj/jax-cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=2
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 python3 -c "import warp" 2>/dev/null && echo "warp: installed" || echo "warp: MISSING (copy the three parts first)"
+python3 -c "import brax" 2>/dev/null && echo "brax: installed" || echo "brax: MISSING (bench-brax needs its wheels in .whl/)"

@@ -114,3 +114,26 @@ def test_fixed_noise_episode_key():
     fresh = [np.asarray(flow.episode_key(7, t, BASE.sampler)) for t in (0, 2)]
     assert not np.array_equal(fresh[0], fresh[1])
     np.testing.assert_array_equal(fresh[1], jax.random.fold_in(jax.random.PRNGKey(7), 2))
+
+
+def test_sampler_variant_keeps_the_weights_and_changes_the_plan(tmp_path):
+    # train.generator_variant bakes sampler settings (Tab. 6's w/o warm start) into a deploy file of its own:
+    # same weights and stats, the new sampler in its config, and plans that differ from the source's
+    import pytest
+
+    from train import generator_variant
+
+    params, stats = _random_params(BASE), _stats(BASE)
+    src = io.save_generator(tmp_path / "src" / "generator.msgpack", params, stats, BASE)
+    path = generator_variant.write_variant(src, {"warm_start": False}, tmp_path / "generator_nowarm")
+    p2, s2, cfg2 = io.load_generator(path.parent)
+    assert cfg2.sampler.warm_start is False and cfg2.replace(sampler=BASE.sampler) == BASE
+    for x, y in zip(jax.tree.leaves((params, stats)), jax.tree.leaves((p2, s2)), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    rs, ref = _robot_and_ref()
+    a = flow.replan(params, stats, BASE, rs, ref, jax.random.PRNGKey(0)).frames.joint_pos
+    b = flow.replan(p2, s2, cfg2, rs, ref, jax.random.PRNGKey(0)).frames.joint_pos
+    assert float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) > 1e-4
+    assert json.loads((path.parent / "variant.json").read_text())["sampler"] == {"warm_start": False}
+    with pytest.raises(SystemExit, match="sampler option"):
+        generator_variant.main([str(src), "--set", "warm=0", "--out", str(tmp_path / "bad")])
