@@ -150,6 +150,8 @@ def test_generator_replan_graph(tmp_path):
         plan = flow.replan(gen.params, gen.stats, gen.cfg, rs, ref, flow.episode_key(seed, t, gen.cfg.sampler), 10.0)
         for g, f in zip(got, eg._FIELDS):
             want = np.asarray(getattr(plan.frames, f))
-            # velocities are spline derivatives (float32 keyframe rounding times 1/dt): 1e-5 of their range
-            tol = 1e-5 * (max(1.0, np.abs(want).max()) if "vel" in f else 1.0)
+            # velocities are cubic-spline derivatives of the keyframes: their float32 rounding (~1e-5 rad
+            # after five Euler steps) grows by a few times 1 / keyframe spacing (0.029 s)
+            h = gen.cfg.horizon_s / (gen.cfg.num_keyframes - 1)
+            tol = 1e-5 * (3.0 / h if "vel" in f else 1.0)
             np.testing.assert_allclose(g, want, atol=tol, rtol=0, err_msg=f)

@@ -23,7 +23,7 @@ pytestmark = pytest.mark.slow
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TRACKER = str(ROOT / "checkpoints" / "tracker" / "policy.msgpack")
 FRAMES = 150
-PUSH, PUSH_REPEATS = 1.5, 4
+PUSH, PUSH_REPEATS = 2.5, 4  # strong enough that the shipped tracker falls in some windows
 CFG = mjx_eval.MJXEvalConfig(fall_seconds=0.5, push_sweep=(PUSH,), push_interval=1.0, push_repeats=PUSH_REPEATS)
 WINDOW_TOL = 0.10  # per-window CR (fraction)
 WINDOW_FLIPS = 0.15  # share of windows (at least 1 per group) allowed beyond WINDOW_TOL

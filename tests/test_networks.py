@@ -257,3 +257,24 @@ def test_bf16_matmuls_keep_float32_params_outputs_and_exact_encoder():
         TrackerNetConfig(dtype="float16")
     with pytest.raises(ValueError, match="encoder_precision"):
         TrackerNetConfig(encoder_precision="low")
+
+
+def test_kl_probe_moves_only_the_named_part(smoke_ifsq):
+    # train.kl_probe: a step on the action head changes no code and no encoder weight; zero lr is zero KL;
+    # the KL against the untouched policy equals 0.5 sum((dmu / std)^2) computed by hand
+    from train import kl_probe
+
+    _, actor, params, obs, apply = smoke_ifsq
+    head = kl_probe.moved(params, "action_decoder", 1e-3, 5, jax.random.PRNGKey(0))
+    same = jax.tree.leaves(params["params"]["encoder"]), jax.tree.leaves(head["params"]["encoder"])
+    assert all(np.array_equal(x, y) for x, y in zip(*same, strict=True))
+    assert not np.array_equal(params["params"]["action_decoder"]["dense_0"]["kernel"],
+                              head["params"]["action_decoder"]["dense_0"]["kernel"])
+    rows = kl_probe.kl_rows(actor, params, obs, ["action_decoder", "encoder"], [0.0, 1e-3], 5)
+    by = {(r["part"], r["lr"]): r for r in rows}
+    assert by[("action_decoder", 0.0)]["kl_mean"] == 0.0 and by[("encoder", 0.0)]["code_change"] == 0.0
+    assert by[("action_decoder", 1e-3)]["code_change"] == 0.0 and by[("action_decoder", 1e-3)]["kl_mean"] > 0
+    mu0, log_std, _ = apply(params, obs)
+    mu1, _, _ = apply(head, obs)
+    want = np.mean(0.5 * np.sum(np.square((np.asarray(mu1) - np.asarray(mu0)) / np.exp(np.asarray(log_std))), -1))
+    np.testing.assert_allclose(by[("action_decoder", 1e-3)]["kl_mean"], want, rtol=1e-4)
