@@ -8,6 +8,9 @@
 #   GEN_SET=tab6   the Tab. 6 ablations of the shipped recipe (small, 30k x 512; w/o warm start is the control
 #                  run sampled without it) and their control, then the gpu-size time-conditioned one
 #                  (hypothesis b; its weights are over the 12 MB return limit: fidelity table only)
+#   GEN_SET=tab6ct the Tab. 6 ablations of the shipped recipe (checkpoints/generator: small, --cond-time,
+#                  40k x 512, seed 0; w/o warm start is train.generator_variant of it): w/o noisy-state
+#                  augmentation and w/o kinematics-aware weighting, each with the shipped sampler's fidelity
 set -u
 HJ=${HJ:-/tmp/hj}
 M=data_cache/train_real.npz
@@ -42,5 +45,9 @@ case ${GEN_SET:-main} in
     FID=0 train nonoise "${R6[@]}" --no-noisy-state
     FID=0 train nokin "${R6[@]}" --no-kin-weighting
     train gpu_ct --preset gpu --cond-time --steps 50000 --batch-size 256 ;;
+  tab6ct)
+    R6=(--preset small --cond-time --steps 40000 --batch-size 512 --seed 0)
+    train ct_nonoise "${R6[@]}" --no-noisy-state
+    train ct_nokin "${R6[@]}" --no-kin-weighting ;;
   *) echo "unknown GEN_SET ${GEN_SET}" ;;
 esac

@@ -5,7 +5,8 @@
 # continued anywhere with `python -m train.tracker --continue DIR`. Runs live in $HJ (/tmp/hj): the next
 # call on the same warm machine resumes them exactly (`--resume`); a fresh machine continues the learner
 # state in $CONTINUE (default checkpoints/tracker).
-#   STAGES     any of: bench-warp bench-jax bench-train bench-brax tracker generator gen-bg mjx-push fidelity (default: tracker)
+#   STAGES     any of: bench-warp bench-jax bench-train bench-brax tracker baseline generator gen-bg mjx-push
+#              fidelity (default: tracker)
 #   ENVS       benchmark batch sizes (default "4096 16384");  IMPL  tracker impl (default warp)
 #   ITERS      tracker iterations target (default 100000: the time limit ends the run)
 #   DTYPE      tracker matmul dtype when it starts from $CONTINUE (default float32)
@@ -22,6 +23,10 @@
 #   MJX_TRACKER / MJX_GEN  the policy file and generator of the mjx-push stage (default: the shipped ones);
 #              MJX_LIMIT caps its seconds, MJX_ENVS its batch, MJX_IMPL its impl
 #   FID        0: gen-bg runs skip their fidelity tables
+#   BASELINES  the baseline stage's policies (Tab. 4: mlp transformer vqvae ifsq_bm ifsq_h), trained from scratch
+#              side by side into $HJ/tracker_<name> for BASE_ITERS iterations (default 643 = 253 M steps) or the
+#              time left (BASE_MEM memory share each); deploy files come back in results.tar.gz, a warm machine
+#              resumes them
 set -u
 T0=$(date +%s); BUDGET=${BUDGET:-560}; HJ=${HJ:-/tmp/hj}
 left() { echo $(( BUDGET - ($(date +%s) - T0) )); }
@@ -33,7 +38,7 @@ cat "$R/setup.log"
 GEN_PID=""
 pack() {
   [ -n "$GEN_PID" ] && { wait "$GEN_PID"; echo "gen-bg rc=$?"; tail -n 3 "$R/gen-bg.log"; }
-  for run in "$HJ"/tracker "$HJ"/tracker_ft "$HJ"/gen*; do
+  for run in "$HJ"/tracker "$HJ"/tracker_* "$HJ"/gen*; do
     [ -d "$run" ] && [ "$run" -nt "$HJ/.call_start" ] || continue
     name=$(basename "$run"); mkdir -p "$R/$name"
     # everything but checkpoints and the learner parts (returned beside the tarball), files under 12 MB
@@ -107,6 +112,18 @@ for stage in ${STAGES:-tracker}; do
       if [ -n "$FT_PID" ]; then
         wait "$FT_PID"; echo "tracker_ft rc=$?"; grep -v '^\s*$' "$R/train_ft.log" | tail -n 4
       fi ;;
+    baseline)
+      tl=$(( $(left) - ${RESERVE:-45} )); pids=()
+      for b in ${BASELINES:?set BASELINES}; do
+        d="$HJ/tracker_$b"
+        if [ -f "$d/config.json" ]; then a=(--resume "$d")
+        else a=(--preset gpu --policy "$b" --motions data_cache/train_real.npz --impl "${IMPL:-warp}" --out "$d"); fi
+        XLA_PYTHON_CLIENT_MEM_FRACTION=${BASE_MEM:-0.4} timeout $(( tl + 40 )) python3 -m train.tracker "${a[@]}" \
+          --iterations "${BASE_ITERS:-643}" --time-limit "$tl" >> "$R/train_$b.log" 2>&1 &
+        pids+=($!)
+      done
+      for pid in "${pids[@]}"; do wait "$pid"; echo "baseline rc=$?"; done
+      for b in $BASELINES; do echo "$b:"; grep -v '^\s*$' "$R/train_$b.log" | tail -n 2; done ;;
     generator)
       timeout $(( $(left) - 20 )) python3 -m train.generator ${GEN_ARGS:?set GEN_ARGS} --no-progress \
         > "$R/generator.log" 2>&1
