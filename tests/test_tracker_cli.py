@@ -211,3 +211,24 @@ def test_export_policy_from_learner_state_matches_the_runs_own(tmp_path, monkeyp
     (a.out / "learner.json").unlink()
     with pytest.raises(SystemExit, match="no learner.json"):
         export_policy.export_from_learner(a.out)
+
+
+def test_continue_takes_the_same_corpus_at_another_path(tmp_path, monkeypatch):
+    # a learner state names its corpus by path; --continue --motions points at the same clips elsewhere (the
+    # path is not part of the learner's identity), and a corpus with other clips is refused, naming both
+    monkeypatch.setattr(tracker, "build", _toy_build)
+    src = tmp_path / "src"
+    a = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "2", "--out", str(src)])
+    tracker.train(a.cfg, src, quiet=True)
+    moved = tmp_path / "elsewhere" / "train.npz"
+    b = tracker.parse(["--continue", str(src), "--motions", str(moved), "--iterations", "3", "--out",
+                       str(tmp_path / "next")])
+    assert b.cfg.motions == (str(moved.absolute()),)
+    ts = tracker.train(b.cfg, b.out, quiet=True, continue_from=b.continue_from)
+    assert int(ts.iteration) == 3
+    side = src / "policy.msgpack.json"
+    side.write_text(json.dumps(dict(json.loads(side.read_text()), motion_clips=["other_clip"])))
+    with pytest.raises(SystemExit, match="other clips than the run was trained on"):
+        tracker.train(b.cfg, tmp_path / "next2", quiet=True, continue_from=b.continue_from)
+    with pytest.raises(SystemExit):  # --resume is exact: its motions stay
+        tracker.parse(["--resume", str(src), "--motions", str(moved)])

@@ -142,7 +142,18 @@ def _without_batch_and_impl(conf: dict) -> dict:
     conf.get("env", {}).pop("impl", None)
     conf.get("net", {}).pop("dtype", None)
     conf.get("ppo", {}).pop("critic_lr_follows_kl", None)
+    conf.pop("motions", None)  # where the corpus lies; its clips are compared by _check_same_clips
     return conf
+
+
+def _check_same_clips(src: pathlib.Path, clip_names) -> None:
+    """--continue: the corpus (maybe at another path) must be the one src was trained on, clip for clip."""
+    side = src / "policy.msgpack.json"
+    was = json.loads(side.read_text()).get("motion_clips") if side.is_file() else None
+    if was is not None and list(was) != list(clip_names):
+        raise SystemExit(f"--continue {src}: the motions hold other clips than the run was trained on "
+                         f"({len(clip_names)} clips, first {list(clip_names)[:3]}; {side}: {len(was)}, "
+                         f"first {was[:3]})")
 
 
 def load_learner(src: pathlib.Path, ts: Any, conf: dict) -> Any:
@@ -218,6 +229,8 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
     conf = checkpoint.config_to_dict(cfg)
     (out / "config.json").write_text(json.dumps(conf, indent=2))
     env, params, init_fn, iteration_fn, actor, meta = build(cfg)
+    if continue_from is not None:
+        _check_same_clips(continue_from, meta.clip_names)
     ts, start = _start_state(cfg, conf, init_fn, ckpt_dir, resume, continue_from)
     log = runlog.CsvLog(out / "metrics.csv", resume=resume or continue_from is not None)
     # rows logged after the state we start from are dropped; wall time continues from the last kept row
@@ -299,7 +312,8 @@ def parse(argv: list[str] | None = None) -> Args:
     p.add_argument("--policy", default=None, choices=list(POLICIES),
                    help="default ifsq; the baselines of the paper's Tab. 4: mlp, transformer, vqvae (BM "
                         "observations), ifsq_bm (BM + height), ifsq_h (proposed + height)")
-    p.add_argument("--motions", nargs="*", default=None, help="motion files/folders or a library cache")
+    p.add_argument("--motions", nargs="*", default=None,
+                   help="motion files/folders or a library cache (with --continue: the same clips, e.g. elsewhere)")
     p.add_argument("--envs", type=int, default=None)
     p.add_argument("--iterations", type=int, default=None, help="PPO iterations (each envs × 24 env steps)")
     p.add_argument("--steps", type=int, default=None, help="env steps instead of --iterations")
@@ -334,7 +348,7 @@ def parse(argv: list[str] | None = None) -> Args:
         p.error("--resume and --continue exclude each other (exact resume vs. learner state with fresh envs)")
     src = a.resume or a.cont
     if src:
-        fixed = ("preset", "policy", "motions", "seed") + (("envs", "dtype") if a.resume else ())
+        fixed = ("preset", "policy", "seed") + (("motions", "envs", "dtype") if a.resume else ())
         given = [f"--{k}" for k in fixed if getattr(a, k) is not None]
         if given:
             p.error(f"{'--resume' if a.resume else '--continue'} takes its config from {src}/config.json; "
@@ -343,6 +357,8 @@ def parse(argv: list[str] | None = None) -> Args:
         out = pathlib.Path(a.resume) if a.resume else pathlib.Path(a.out)
         if a.impl:  # physics backend only: same learner, same observations
             cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, impl=a.impl))
+        if a.cont and a.motions:  # the same corpus at another path (checked clip for clip when it loads)
+            cfg = dataclasses.replace(cfg, motions=tuple(str(pathlib.Path(m).absolute()) for m in a.motions))
         if a.cont and a.envs:  # the learner state has no per-env leaf
             cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_envs=a.envs))
         if a.cont and a.dtype:  # arithmetic only: same parameters
