@@ -199,11 +199,10 @@ def load_generator(path: str | pathlib.Path, sampler_overrides: dict[str, Any] |
             raise ValueError(f"{path}: sampler options {sorted(sampler_overrides)} cannot change an exported "
                              "generator")
         return OnnxGenerator(generator_file(path))  # type: ignore[return-value]
-    from heracles_jax.generator import io
+    from heracles_jax.generator import io, loop
 
     params, stats, cfg = io.load_generator(path)
-    if sampler_overrides:
-        cfg = cfg.replace(sampler=dataclasses.replace(cfg.sampler, **sampler_overrides))
+    cfg = loop.with_sampler(cfg, sampler_overrides or {})
     return Generator(path=str(path), params=params, stats=stats, cfg=cfg)
 
 

@@ -25,9 +25,9 @@ from heracles_jax import checkpoint, cli, tree_file
 from train import tracker
 
 
-def template_config(cfg: tracker.TrackerConfig) -> tracker.TrackerConfig:
-    """`cfg` reduced to what shapes the learner: two envs, impl=jax, no generator in the loop."""
-    return dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_envs=2),
+def template_config(cfg: tracker.TrackerConfig, num_envs: int = 2) -> tracker.TrackerConfig:
+    """`cfg` reduced to what shapes the learner: `num_envs` envs, impl=jax, no generator in the loop."""
+    return dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_envs=num_envs),
                                env=dataclasses.replace(cfg.env, impl="jax"), generator=GeneratorMixConfig())
 
 
@@ -39,13 +39,11 @@ def export_from_learner(run: pathlib.Path, out: pathlib.Path | None = None) -> p
         raise SystemExit(f"{run}: no config.json there (not a tracker run folder)")
     if not (run / f"{tracker.LEARNER}.json").is_file():
         raise SystemExit(f"{run}: no {tracker.LEARNER}.json there (no learner state to export)")
-    conf = json.loads(conf_path.read_text())
-    cfg = tracker.config_from_dict(conf)
+    cfg = tracker.config_from_dict(json.loads(conf_path.read_text()))
     small = template_config(cfg)
     _, _, init_fn, _, _, meta = tracker.build(small)
     ts = tracker.load_learner(run, init_fn(jax.random.PRNGKey(small.seed)), checkpoint.config_to_dict(small))
-    conf["motion_clips"] = list(meta.clip_names)
-    return checkpoint.export_policy(out or run / "policy.msgpack", ts.actor_params, ts.normalizer, conf)
+    return tracker.export(run, ts, cfg, meta, out)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -13,7 +13,6 @@ The weights and normalization stats are copied unchanged; only the config's samp
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import pathlib
 
@@ -23,7 +22,7 @@ from heracles_jax.generator import io, loop
 def write_variant(src: str | pathlib.Path, overrides: dict, out: str | pathlib.Path) -> pathlib.Path:
     """`src`'s generator with `overrides` (SamplerConfig fields) applied, written into `out`; its path."""
     params, stats, cfg = io.load_generator(src)
-    cfg = cfg.replace(sampler=dataclasses.replace(cfg.sampler, **overrides))
+    cfg = loop.with_sampler(cfg, overrides)
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = io.save_generator(out / io.FILE_NAME, params, stats, cfg)

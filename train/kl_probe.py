@@ -18,19 +18,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.generated import GeneratorMixConfig
 from heracles_jax import checkpoint, networks
 from heracles_jax import normalizer as norm_lib
 from train import tracker
+from train.export_policy import template_config
 
 
 def probe_states(policy_conf: dict, motions: str, envs: int, seed: int = 1) -> tuple[dict, object]:
     """(the actor's normalized observations on `envs` reference-initialized states, the actor module)."""
     conf = {k: v for k, v in policy_conf.items() if k != "motion_clips"}
-    cfg = tracker.config_from_dict(conf)
-    cfg = dataclasses.replace(cfg, motions=(motions,), generator=GeneratorMixConfig(),
-                              ppo=dataclasses.replace(cfg.ppo, num_envs=envs),
-                              env=dataclasses.replace(cfg.env, impl="jax"))
+    cfg = dataclasses.replace(template_config(tracker.config_from_dict(conf), envs), motions=(motions,))
     _, _, init_fn, _, actor, _ = tracker.build(cfg)
     return init_fn(jax.random.PRNGKey(seed)).env_state.obs, actor
 

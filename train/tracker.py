@@ -114,11 +114,11 @@ def build(cfg: TrackerConfig, devices=None, phases: bool = False):
     return (env, params, *fns[:2], actor, meta) + tuple(fns[2:])
 
 
-def export(out: pathlib.Path, ts: Any, cfg: TrackerConfig, meta) -> pathlib.Path:
-    """The deploy artifact: actor params + normalizer + the resolved config."""
+def export(out: pathlib.Path, ts: Any, cfg: TrackerConfig, meta, path: pathlib.Path | None = None) -> pathlib.Path:
+    """The deploy artifact (`path`, default out/policy.msgpack): actor params + normalizer + the resolved config."""
     conf = checkpoint.config_to_dict(cfg)
     conf["motion_clips"] = list(meta.clip_names)
-    return checkpoint.export_policy(out / "policy.msgpack", ts.actor_params, ts.normalizer, conf)
+    return checkpoint.export_policy(path or out / "policy.msgpack", ts.actor_params, ts.normalizer, conf)
 
 
 LEARNER = "learner"  # the portable learner state: learner.json + learner.NNN.msgpack (heracles_jax.tree_file)
@@ -357,8 +357,6 @@ def parse(argv: list[str] | None = None) -> Args:
         out = pathlib.Path(a.resume) if a.resume else pathlib.Path(a.out)
         if a.impl:  # physics backend only: same learner, same observations
             cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, impl=a.impl))
-        if a.cont and a.motions:  # the same corpus at another path (checked clip for clip when it loads)
-            cfg = dataclasses.replace(cfg, motions=tuple(str(pathlib.Path(m).absolute()) for m in a.motions))
         if a.cont and a.envs:  # the learner state has no per-env leaf
             cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_envs=a.envs))
         if a.cont and a.dtype:  # arithmetic only: same parameters
@@ -366,8 +364,6 @@ def parse(argv: list[str] | None = None) -> Args:
     else:
         out = pathlib.Path(a.out)
         cfg = TrackerConfig.preset_config(a.preset or "smoke", a.policy or "ifsq")
-        if a.motions:
-            cfg = dataclasses.replace(cfg, motions=tuple(str(pathlib.Path(m).absolute()) for m in a.motions))
         if a.envs:
             cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_envs=a.envs))
         if a.impl:
@@ -376,6 +372,8 @@ def parse(argv: list[str] | None = None) -> Args:
             cfg = dataclasses.replace(cfg, seed=a.seed)
         if a.dtype:
             cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, dtype=a.dtype))
+    if a.motions:  # a new run's corpus, or --continue's at another path (checked clip for clip when it loads)
+        cfg = dataclasses.replace(cfg, motions=tuple(str(pathlib.Path(m).absolute()) for m in a.motions))
     if a.checkpoint_every:
         cfg = dataclasses.replace(cfg, checkpoint_every=a.checkpoint_every)
     cfg = _with_generator_args(p, a, cfg)
