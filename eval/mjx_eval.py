@@ -32,7 +32,7 @@ import pathlib  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
-from typing import Any  # noqa: E402
+from typing import Any, NamedTuple  # noqa: E402
 
 from eval.policy import MethodSpec  # noqa: E402
 from eval.sets import ClipRef, PushConfig, add_protocol_args, stable_seed  # noqa: E402
@@ -143,8 +143,9 @@ def evaluate_method(method: MethodSpec, sets: dict[str, list[ClipRef]], jobs: Se
         batch = runner.make_batch(params.lib, env_jobs)
         if b0 == 0:  # compile (reset + chunk) outside the timed runs
             compile_s = runner.warmup(params, batch)
+            log(f"  {method.name}: compiled in {compile_s:.0f} s")
         tb = time.perf_counter()
-        err, sim, stopped, unstable = runner.run(params, batch, fall)
+        err, sim, stopped, unstable = runner.run(params, batch, fall, log=log)
         dt = time.perf_counter() - tb
         wall_run += dt
         steps += N * (err.shape[0] - 1)
@@ -201,10 +202,49 @@ def _methods(args: argparse.Namespace) -> tuple[list[MethodSpec], str]:
     return methods, source
 
 
+class RunInfo(NamedTuple):
+    """What the report needs besides the results: the parsed CLI and the run's layout."""
+    args: argparse.Namespace
+    jobs: list
+    sets: dict
+    source: str
+    corpus: str
+    methods: list
+    t_start: float
+    sweep: tuple
+
+
+def _write(run: RunInfo, results: list[dict], names: list[str], baseline: str, throughput: dict,
+           wall: float) -> dict:
+    """The report of the methods evaluated so far (`names`), as `eval.report.write_all` writes it."""
+    from eval import report
+
+    args, jobs, sets, source, corpus, methods, t_start, sweep = run
+
+    pushes = {str(p): sum(r["pushes"] for r in results if r["push"] == p and r["method"] == names[0])
+              for p in sorted({j.push for j in jobs})}
+    meta_info = dict(evaluator="mjx", impl=args.impl, num_envs=args.envs, corpus=corpus, methods_source=source,
+                     seed=args.seed, sets={k: [c.name for c in v] for k, v in sets.items()},
+                     push_sweep=list(sweep), push_repeats=args.push_repeats, push_interval_s=args.push_interval,
+                     push_set=args.push_set, pushes_per_magnitude=pushes, fall_seconds=args.fall_seconds,
+                     max_seconds=args.max_seconds, hold_seconds=args.hold_seconds, eval_wall_s=wall,
+                     total_wall_s=time.perf_counter() - t_start, throughput=throughput,
+                     methods_done=list(names), method_specs=[dataclasses.asdict(m) for m in methods])
+    partial = "" if len(names) == len(methods) else (
+        f" **Partial: {len(names)} of {len(methods)} methods** ({', '.join(names)}).")
+    header = (f"# Evaluation in MJX (impl {args.impl}, {args.envs} envs per batch)\n\nMethods from {source}; "
+              f"motions: {corpus}; seed {args.seed}; {len(jobs)} rollouts per method, {wall:.0f} s wall "
+              f"(compile included). Early stop after {args.fall_seconds:g} s continuously not completed. "
+              f"Pushes per magnitude ({names[0]}): "
+              + ", ".join(f"{p} m/s: {n}" for p, n in pushes.items()) + "." + partial + "\n")
+    return report.write_all(args.out, results, list(names), baseline, meta_info, push_set=args.push_set,
+                            header=header, speed=SPEED)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     t_start = time.perf_counter()
-    from eval import parallel, report
+    from eval import parallel
     from eval.sets import build_sets
     from heracles_jax.motion import load_motions
 
@@ -231,29 +271,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     log(f"motions: {corpus}; sets: " + ", ".join(f"{k} ({len(v)} clips, {sum(c.seconds for c in v):.0f} s)"
                                                  for k, v in sets.items()))
     log(f"{len(jobs)} rollouts per method in batches of {args.envs} (MJX impl {args.impl}) ...")
+    run = RunInfo(args, jobs, sets, source, corpus, methods, t_start, sweep)
     results, throughput, trackers = [], {}, {}
     t0 = time.perf_counter()
-    for m in methods:
+    for k, m in enumerate(methods):
         res, info = evaluate_method(m, sets, jobs, cfg, trackers, log=log)
         results.extend(res)
         throughput[m.name] = info
-    wall = time.perf_counter() - t0
-    pushes = {str(p): sum(r["pushes"] for r in results if r["push"] == p and r["method"] == methods[0].name)
-              for p in sorted({j.push for j in jobs})}
-    meta_info = dict(evaluator="mjx", impl=args.impl, num_envs=args.envs, corpus=corpus, methods_source=source,
-                     seed=args.seed, sets={k: [c.name for c in v] for k, v in sets.items()},
-                     push_sweep=list(sweep), push_repeats=args.push_repeats, push_interval_s=args.push_interval,
-                     push_set=args.push_set, pushes_per_magnitude=pushes, fall_seconds=args.fall_seconds,
-                     max_seconds=args.max_seconds, hold_seconds=args.hold_seconds, eval_wall_s=wall,
-                     total_wall_s=time.perf_counter() - t_start, throughput=throughput,
-                     method_specs=[dataclasses.asdict(m) for m in methods])
-    header = (f"# Evaluation in MJX (impl {args.impl}, {args.envs} envs per batch)\n\nMethods from {source}; "
-              f"motions: {corpus}; seed {args.seed}; {len(jobs)} rollouts per method, {wall:.0f} s wall "
-              f"(compile included). Early stop after {args.fall_seconds:g} s continuously not completed. "
-              f"Pushes per magnitude ({methods[0].name}): "
-              + ", ".join(f"{p} m/s: {n}" for p, n in pushes.items()) + ".\n")
-    paths = report.write_all(args.out, results, [m.name for m in methods], baseline, meta_info,
-                             push_set=args.push_set, header=header, speed=SPEED)
+        done = [x.name for x in methods[: k + 1]]
+        # written after every method: a run cut short (a GPU call's time limit) keeps the methods it finished
+        paths = _write(run, results, done, baseline if baseline in done else done[0], throughput,
+                       time.perf_counter() - t0)
+        if k + 1 < len(methods):
+            log(f"wrote {paths['md']} ({len(done)}/{len(methods)} methods)")
     if not args.quiet:
         print(paths["md"].read_text())
     log("wrote " + ", ".join(str(p) for p in paths.values()))

@@ -209,14 +209,16 @@ class BatchRunner:
         jax.block_until_ready(self._chunk(params, *self._args(), batch, state, jnp.int32(0)))
         return time.perf_counter() - t0
 
-    def run(self, params, batch: Batch, fall_frames: float) -> tuple[np.ndarray, ...]:
+    def run(self, params, batch: Batch, fall_frames: float, log=None,
+            log_every_s: float = 30.0) -> tuple[np.ndarray, ...]:
         """Roll out one batch: errors (T, n, 5) (4 errors + completed), then per env the simulated frames,
-        stopped and unstable (`stop_frames`)."""
+        stopped and unstable (`stop_frames`). `log(str)`, when given, hears the progress every `log_every_s`."""
         tparams, gen = self._args()
         lengths = np.asarray(batch.length)
         state, row0 = self._reset(params, batch)
         rows = [np.asarray(row0)[None]]
         t, recorded = jnp.int32(0), 1
+        t0 = t_log = time.perf_counter()
         while True:
             err = np.concatenate(rows, 0)
             completed = (err[..., 1] < metrics.HEIGHT_LIMIT) & (err[..., 2] < metrics.ORIENTATION_LIMIT)
@@ -224,6 +226,10 @@ class BatchRunner:
                                                           fall_frames)
             if decided.all():
                 break
+            if log is not None and time.perf_counter() - t_log > log_every_s:
+                t_log = time.perf_counter()
+                log(f"    frame {recorded - 1} of {int(lengths.max())}: {int((~decided).sum())} of "
+                    f"{len(lengths)} rollouts running ({t_log - t0:.0f} s)")
             state, t, out = self._chunk(params, tparams, gen, batch, state, t)
             rows.append(np.asarray(out))
             recorded += self.chunk_steps

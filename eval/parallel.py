@@ -114,12 +114,12 @@ def _run_in_worker(item: tuple[int, Job]) -> tuple[int, dict[str, Any]]:
     return item[0], _SESSION.run(item[1])
 
 
-WORKER_ENV = {
-    "JAX_PLATFORMS": "cpu",
-    # one compute thread per worker: workers = cores, and the per-step programs are tiny
-    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
-    "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
-}
+def worker_env() -> dict[str, str]:
+    """The worker processes' environment: CPU JAX with one compute thread per worker (workers = cores, and
+    the per-step programs are tiny), after the caller's own XLA flags (the workers compile as it does)."""
+    flags = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+    return {"JAX_PLATFORMS": "cpu", "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {flags}".strip(),
+            "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 
 
 def run_jobs(jobs: Sequence[Job], workers: int = 1, cache_dir: str | None = None,
@@ -139,8 +139,9 @@ def run_jobs(jobs: Sequence[Job], workers: int = 1, cache_dir: str | None = None
                 progress(done, len(jobs), results[i])
         return results  # type: ignore[return-value]
     ctx = mp.get_context("spawn")
-    saved = {k: os.environ.get(k) for k in WORKER_ENV}
-    os.environ.update(WORKER_ENV)
+    env = worker_env()
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
     try:
         n = max(1, min(workers, len(jobs)))
         with ctx.Pool(n, initializer=_init_worker, initargs=(cache_dir,)) as pool:

@@ -5,7 +5,7 @@
 # continued anywhere with `python -m train.tracker --continue DIR`. Runs live in $HJ (/tmp/hj): the next
 # call on the same warm machine resumes them exactly (`--resume`); a fresh machine continues the learner
 # state in $CONTINUE (default checkpoints/tracker).
-#   STAGES     any of: bench-warp bench-jax bench-train bench-brax tracker baseline generator gen-bg mjx-push
+#   STAGES     any of: bench-warp bench-jax bench-train bench-brax tracker baseline generator gen-bg mjx-push mjx-push-bg
 #              fidelity (default: tracker)
 #   ENVS       benchmark batch sizes (default "4096 16384");  IMPL  tracker impl (default warp)
 #   ITERS      tracker iterations target (default 100000: the time limit ends the run)
@@ -21,7 +21,8 @@
 #   GEN_LIMIT  seconds for gen-bg (runs beside the tracker on the same GPU, with its own memory share)
 #   FID_ARGS   arguments of `eval.plan_fidelity` for the fidelity stage
 #   MJX_TRACKER / MJX_GEN  the policy file and generator of the mjx-push stage (default: the shipped ones);
-#              MJX_LIMIT caps its seconds, MJX_ENVS its batch, MJX_IMPL its impl
+#              MJX_LIMIT caps its seconds, MJX_ENVS its batch, MJX_IMPL its impl; mjx-push-bg runs it in the
+#              background beside later stages with MJX_MEM of the GPU memory (default 0.25)
 #   FID        0: gen-bg runs skip their fidelity tables
 #   BASELINES  the baseline stage's policies (Tab. 4: mlp transformer vqvae ifsq_bm ifsq_h), trained from scratch
 #              side by side into $HJ/tracker_<name> for BASE_ITERS iterations (default 643 = 253 M steps) or the
@@ -35,9 +36,10 @@ R="$OUT/res"
 touch "$HJ/.call_start"  # runs not written to during this call are not packed again
 source scripts/device_setup.sh > "$R/setup.log" 2>&1 || { cat "$R/setup.log"; exit 1; }
 cat "$R/setup.log"
-GEN_PID=""
+GEN_PID=""; MJX_PID=""
 pack() {
   [ -n "$GEN_PID" ] && { wait "$GEN_PID"; echo "gen-bg rc=$?"; tail -n 3 "$R/gen-bg.log"; }
+  [ -n "$MJX_PID" ] && { wait "$MJX_PID"; echo "mjx-push rc=$?"; tail -n 25 "$R/mjx_push.log"; }
   for run in "$HJ"/tracker "$HJ"/tracker_* "$HJ"/gen*; do
     [ -d "$run" ] && [ "$run" -nt "$HJ/.call_start" ] || continue
     name=$(basename "$run"); mkdir -p "$R/$name"
@@ -61,6 +63,15 @@ pack() {
   nvidia-smi > "$R/nvidia-smi.txt" 2>&1
   tar czf "$OUT/results.tar.gz" -C "$R" . && rm -rf "$R"
   ls -la "$OUT"
+}
+mjx_push() {  # $1: seconds. Issue #16: CR vs push size (full set, PUSH_REPEATS direction draws per window and
+  # size), tracker vs Heracles, plus the unpushed full and fall-and-recovery rows for the CPU-vs-MJX agreement
+  local G=${MJX_GEN:-checkpoints/generator} P=${MJX_TRACKER:-checkpoints/tracker/policy.msgpack} ml=$1
+  [ -n "${MJX_LIMIT:-}" ] && [ "$MJX_LIMIT" -lt "$ml" ] && ml=$MJX_LIMIT
+  timeout "$ml" python3 -m eval.mjx_eval --method "iFSQ=$P" --method "Heracles=$P+$G" \
+    --motions data_cache/test_real.npz --impl "${MJX_IMPL:-${IMPL:-warp}}" --envs "${MJX_ENVS:-16384}" \
+    --sets full fall_recovery --push-sweep 0 0.25 0.5 0.75 1 1.25 1.5 1.75 2 --push-repeats "${PUSH_REPEATS:-16}" \
+    --out "$R/mjx_push" > "$R/mjx_push.log" 2>&1
 }
 trap pack EXIT
 for stage in ${STAGES:-tracker}; do
@@ -133,15 +144,10 @@ for stage in ${STAGES:-tracker}; do
         bash scripts/gpu_generators.sh > "$R/gen-bg.log" 2>&1 &
       GEN_PID=$!; echo "gen-bg started (pid $GEN_PID)" ;;
     mjx-push)
-      # issue #16: CR vs push size (full set, 16 direction draws per window and size), tracker vs Heracles,
-      # plus the unpushed full and fall-and-recovery rows for the CPU-vs-MJX agreement
-      G=${MJX_GEN:-checkpoints/generator}; P=${MJX_TRACKER:-checkpoints/tracker/policy.msgpack}
-      ml=$(( $(left) - 20 )); [ -n "${MJX_LIMIT:-}" ] && [ "$MJX_LIMIT" -lt "$ml" ] && ml=$MJX_LIMIT
-      timeout "$ml" python3 -m eval.mjx_eval --method "iFSQ=$P" --method "Heracles=$P+$G" \
-        --motions data_cache/test_real.npz --impl "${MJX_IMPL:-${IMPL:-warp}}" --envs "${MJX_ENVS:-16384}" --sets full fall_recovery \
-        --push-sweep 0 0.25 0.5 0.75 1 1.25 1.5 1.75 2 --push-repeats "${PUSH_REPEATS:-16}" \
-        --out "$R/mjx_push" > "$R/mjx_push.log" 2>&1
-      echo "mjx-push rc=$?"; tail -n 25 "$R/mjx_push.log" ;;
+      mjx_push "$(( $(left) - 20 ))"; echo "mjx-push rc=$?"; tail -n 25 "$R/mjx_push.log" ;;
+    mjx-push-bg)  # the same beside later stages (e.g. the tracker) on the same GPU, MJX_MEM memory share
+      XLA_PYTHON_CLIENT_MEM_FRACTION=${MJX_MEM:-0.25} mjx_push "$(( $(left) - 40 ))" &
+      MJX_PID=$!; echo "mjx-push started (pid $MJX_PID)" ;;
     fidelity)
       timeout $(( $(left) - 20 )) python3 -m eval.plan_fidelity ${FID_ARGS:?set FID_ARGS} > "$R/fidelity.log" 2>&1
       echo "fidelity rc=$?"; tail -n 5 "$R/fidelity.log" ;;

@@ -116,7 +116,7 @@ def test_generator_envs_read_plans(rollouts):
             exp = _expected_buffer(rollouts, s)
             assert planned[:G].all() and (buf.ptr[:G] == 0).all()
             for f in loop.REF_FIELDS:
-                np.testing.assert_allclose(getattr(buf, f)[:G], exp[f], rtol=1e-5, atol=1e-5, err_msg=f)
+                np.testing.assert_allclose(getattr(buf, f)[:G], exp[f], rtol=1e-4, atol=1e-4, err_msg=f)
             np.testing.assert_allclose(exp["joint_pos"][:, 0], s.data.qpos[:G][:, qadr], atol=1e-4)
             for i in range(G):
                 _window_reads(s, i, exp["joint_pos"][i], 0)

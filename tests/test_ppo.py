@@ -374,9 +374,10 @@ print("RESULT " + json.dumps(out))
 
 
 def test_two_devices_match_one_device_and_learn():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2".strip()
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu")  # the suite's flags (conftest) and 2 devices
     proc = subprocess.run(
-        [sys.executable, "-c", _MULTI_DEVICE_SCRIPT, str(ROOT / ".cache" / "jax")],
+        [sys.executable, "-c", _MULTI_DEVICE_SCRIPT, jax.config.jax_compilation_cache_dir],
         cwd=ROOT, env=env, capture_output=True, text=True, timeout=300,
     )
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
