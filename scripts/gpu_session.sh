@@ -16,7 +16,8 @@
 #              give both a memory share (TRACKER_MEM, FT_MEM: 0.4 each); a warm machine resumes it exactly
 #   GEN_ARGS   arguments of `train.generator` for the generator stage (an --out under $HJ)
 #   BENCH_VARIANTS  0: bench-train times only float32/TF32 (no exact-encoder and bf16 lines)
-#   BRAX_STEPS env-step budget of bench-brax, brax PPO and ours each (default 100000000); BRAX_IMPL its impl, BRAX_ENVS its batch
+#   BRAX_STEPS env-step budget of bench-brax, brax PPO and ours each (default 100000000); BRAX_IMPL its impl, BRAX_ENVS its batch,
+#              BRAX_LIMIT caps its seconds
 #   GEN_SET    the generator runs of the gen-bg stage (scripts/gpu_generators.sh: main | ablations)
 #   GEN_LIMIT  seconds for gen-bg (runs beside the tracker on the same GPU, with its own memory share)
 #   FID_ARGS   arguments of `eval.plan_fidelity` for the fidelity stage
@@ -99,7 +100,8 @@ for stage in ${STAGES:-tracker}; do
     bench-brax)
       # brax PPO on our env (envs/brax_env.py), then our PPO at the same budget: JSON lines, curve.csv/png in
       # $R/brax; our run's checkpoint, learner state and policy are dropped (the curve is the result)
-      timeout $(( $(left) - 30 )) python3 -m train.bench_brax --envs "${BRAX_ENVS:-16384}" --impl "${BRAX_IMPL:-${IMPL:-warp}}" \
+      bl=$(( $(left) - 30 )); [ -n "${BRAX_LIMIT:-}" ] && [ "$BRAX_LIMIT" -lt "$bl" ] && bl=$BRAX_LIMIT
+      timeout "$bl" python3 -m train.bench_brax --envs "${BRAX_ENVS:-16384}" --impl "${BRAX_IMPL:-${IMPL:-warp}}" \
         --motions data_cache/train_real.npz --steps ${BRAX_STEPS:-100000000} --ours --out "$R/brax" \
         > "$R/bench-brax.log" 2>&1
       echo "bench-brax rc=$?"; rm -rf "$R/brax/ours/ckpt" "$R"/brax/ours/learner.* "$R/brax/ours/policy.msgpack"

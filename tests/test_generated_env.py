@@ -1,5 +1,5 @@
-"""envs.generated.GeneratorMixEnv (PPO with the generator in the loop, issue #16 item 4) and train.tracker's
---generator options.
+"""envs.generated.GeneratorMixEnv (PPO with the generator in the loop, issue #16 item 4; train.tracker's
+--generator options: tests/test_tracker_generator.py).
 
 One rollout of 4 envs in a library env and in a mixed env with fraction 0.5 (envs 0-1 generator-fed, 2-3
 library-fed; DR, pushes and noise on; the same key and actions), episodes capped at 3 steps so that auto-resets
@@ -9,8 +9,6 @@ every env too (rewards compare with the library whatever the window reads). The 
 model (zero velocity field: the plan is the noised linear prior, so the sampling keys show in the frames)."""
 
 import dataclasses
-import json
-import shutil
 
 import jax
 import jax.numpy as jnp
@@ -20,14 +18,11 @@ import pytest
 from envs.config import EnvConfig, TerminationConfig
 from envs.generated import OBS_SALT, PLAN_SALT, GeneratorMixConfig, GeneratorMixEnv, generator_slots  # noqa: F401
 from envs.tracking import TrackingEnv
-from eval.policy import export_untrained_generator
-from heracles_jax import runlog
 from heracles_jax.generator import flow, loop
 from heracles_jax.generator.config import GeneratorConfig
 from heracles_jax.generator.dataset import NormStats
 from heracles_jax.motion import default_library
 from heracles_jax.motion import library as mlib
-from train import tracker
 
 N, G, STEPS = 4, 2, 9
 INF = float("inf")
@@ -148,64 +143,3 @@ def test_sampler_overrides():
     for bad in ("t_start", "nope=1", "steps=x", "t_start=2", "inpaint=maybe"):
         with pytest.raises(ValueError):
             loop.sampler_overrides(bad)
-
-
-# ---------------------------------------------------------------------------------------------------------
-# train.tracker --generator (one compiled PPO iteration shared by the run and its continuation)
-
-GEN_ARGS = ["--generator-fraction", "0.5", "--generator-sampler", "t_start=0.5,noise_scale=0"]
-
-
-@pytest.fixture(scope="module")
-def generator_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("gen")
-    export_untrained_generator(d, "smoke")
-    return d
-
-
-@pytest.fixture(scope="module")
-def ft_run(tmp_path_factory, generator_dir):
-    out = tmp_path_factory.mktemp("ft") / "run"
-    tracker.main(["--envs", "4", "--iterations", "2", "--generator", str(generator_dir), *GEN_ARGS,
-                  "--out", str(out)])
-    return out
-
-
-def test_ppo_with_generator(ft_run, generator_dir):
-    conf = json.loads((ft_run / "config.json").read_text())
-    assert conf["generator"] == {"path": str(generator_dir.absolute()), "fraction": 0.5, "replan_every": 2,
-                                 "sampler": [["t_start", 0.5], ["noise_scale", 0.0]]}
-    rows = runlog.CsvLog(ft_run / "metrics.csv", resume=True).read()
-    assert list(rows["iteration"]) == [1, 2]
-    losses = [k for k in rows if k.startswith("loss/")]
-    assert losses and all(np.isfinite(rows[k]).all() for k in losses)
-    np.testing.assert_allclose(rows["env/mix/generator"], 0.5)
-    assert np.isfinite(rows["env/mix/score_generator"]).all() and np.isfinite(rows["env/mix/score_library"]).all()
-    assert tracker.config_from_dict(conf).generator.sampler == (("t_start", 0.5), ("noise_scale", 0.0))
-
-
-def test_continue_a_run_without_generator_with_one(ft_run, generator_dir, tmp_path):
-    """--continue SRC --generator: SRC's learner was trained without a generator (its config has none, as
-    checkpoints/tracker), the generator options are allowed changes and land in the new config.json."""
-    src = tmp_path / "src"
-    shutil.copytree(ft_run, src)
-    for name in ("config.json", "learner.json"):
-        d = json.loads((src / name).read_text())
-        (d["config"] if name == "learner.json" else d).pop("generator")
-        (src / name).write_text(json.dumps(d))
-    out = tmp_path / "ft2"
-    tracker.main(["--continue", str(src), "--generator", str(generator_dir), *GEN_ARGS, "--iterations", "3",
-                  "--out", str(out)])
-    assert json.loads((out / "config.json").read_text())["generator"]["fraction"] == 0.5
-    assert list(runlog.CsvLog(out / "metrics.csv", resume=True).read()["iteration"])[-1] == 3
-
-
-def test_generator_flags_errors(ft_run, generator_dir):
-    with pytest.raises(SystemExit):
-        tracker.parse(["--resume", str(ft_run), "--generator", str(generator_dir)])
-    with pytest.raises(SystemExit):
-        tracker.parse(["--generator-fraction", "0.5"])
-    with pytest.raises(SystemExit):
-        tracker.parse(["--generator", str(generator_dir), "--generator-sampler", "warm=1"])
-    a = tracker.parse(["--continue", str(ft_run), "--generator-fraction", "1"])  # keeps the run's generator
-    assert a.cfg.generator.fraction == 1.0 and a.cfg.generator.path == str(generator_dir.absolute())
