@@ -27,8 +27,9 @@
 #   FID        0: gen-bg runs skip their fidelity tables
 #   BASELINES  the baseline stage's policies (Tab. 4: mlp transformer vqvae ifsq_bm ifsq_h), trained from scratch
 #              side by side into $HJ/tracker_<name> for BASE_ITERS iterations (default 643 = 253 M steps) or the
-#              time left (BASE_MEM memory share each); deploy files come back in results.tar.gz, a warm machine
-#              resumes them
+#              time left (BASE_MEM memory share each), or continued from checkpoints/tracker_<name>/learner.json;
+#              deploy files come back in results.tar.gz and learner states as <name>_learner.*, a warm
+#              machine resumes them
 set -u
 T0=$(date +%s); BUDGET=${BUDGET:-560}; HJ=${HJ:-/tmp/hj}
 left() { echo $(( BUDGET - ($(date +%s) - T0) )); }
@@ -55,6 +56,12 @@ pack() {
   if [ -f "$HJ/tracker_ft/learner.json" ] && [ "$HJ/tracker_ft" -nt "$HJ/.call_start" ]; then
     for f in "$HJ"/tracker_ft/learner.*; do cp "$f" "$OUT/ft_$(basename "$f")"; done
   fi
+  # baselines' learner states (issue #14: they continue in the next session from checkpoints/tracker_<name>)
+  for run in "$HJ"/tracker_*; do
+    name=$(basename "$run"); [ "$name" = tracker_ft ] && continue
+    [ -f "$run/learner.json" ] && [ "$run" -nt "$HJ/.call_start" ] || continue
+    for f in "$run"/learner.*; do cp "$f" "$OUT/${name#tracker_}_$(basename "$f")"; done
+  done
   # generator weights (4 MB each for `small`) travel in tars of three beside results.tar.gz (16 MiB a file)
   local gens=() n=0
   mapfile -t gens < <(cd "$R" && ls gen*/generator.msgpack 2>/dev/null)
@@ -130,6 +137,7 @@ for stage in ${STAGES:-tracker}; do
       for b in ${BASELINES:?set BASELINES}; do
         d="$HJ/tracker_$b"
         if [ -f "$d/config.json" ]; then a=(--resume "$d")
+        elif [ -f "checkpoints/tracker_$b/learner.json" ]; then a=(--continue "checkpoints/tracker_$b" --out "$d")
         else a=(--preset gpu --policy "$b" --motions data_cache/train_real.npz --impl "${IMPL:-warp}" --out "$d"); fi
         XLA_PYTHON_CLIENT_MEM_FRACTION=${BASE_MEM:-0.4} timeout $(( tl + 40 )) python3 -m train.tracker "${a[@]}" \
           --iterations "${BASE_ITERS:-643}" --time-limit "$tl" >> "$R/train_$b.log" 2>&1 &
