@@ -112,10 +112,12 @@ class BatchRunner:
     """A tracker (+ generator) over batches of `num_envs` envs, its jitted reset and chunk reused."""
 
     def __init__(self, tracker: Any, num_envs: int, impl: str = "jax", generator: Any = None,
-                 replan_every: int = 2, lookahead: int | None = None, chunk_steps: int = 50):
+                 replan_every: int = 2, lookahead: int | None = None, chunk_steps: int = 50,
+                 gate: tuple[float, float] | None = None):
         if generator is not None and replan_every < 1:
             raise ValueError(f"replan_every must be >= 1, got {replan_every}")
         self.tracker, self.generator = tracker, generator
+        self.gate = None if gate is None else (float(gate[0]), float(gate[1]))  # (height m, tilt rad)
         self.num_envs, self.chunk_steps = int(num_envs), int(chunk_steps)
         self.replan_every = int(replan_every)
         cfg = eval_env_config(tracker.env_cfg, impl)
@@ -151,12 +153,17 @@ class BatchRunner:
         return jnp.concatenate([jnp.where(due[:, None], lin, 0.0), jnp.zeros_like(lin)], -1)
 
     def _replan(self, state, t, lib, batch: Batch, gen):
-        """The generator writes every env's reference buffer (eval.heracles.Planner + fill_buffer)."""
-        cfg = self.generator.cfg
-        rs = loop.robot_state(state.data.qpos, self._qadr)
+        """The generator writes every env's reference buffer (eval.heracles.Planner + fill_buffer; with a
+        gate, only off the reference: eval.heracles.GatedPlanner)."""
+        cfg, qpos = self.generator.cfg, state.data.qpos
         frame, last = batch.start + t, batch.start + batch.length - 1
-        frames = loop.replan_buffer(gen, cfg, rs, lib, frame, last, loop.episode_keys(cfg, batch.seed, t),
-                                    self.lookahead, self.env.buffer_len)
+        keys = loop.episode_keys(cfg, batch.seed, t)
+        if self.gate is None:
+            frames = loop.replan_buffer(gen, cfg, loop.robot_state(qpos, self._qadr), lib, frame, last, keys,
+                                        self.lookahead, self.env.buffer_len)
+        else:
+            frames, _ = loop.gated_buffer(gen, cfg, qpos, self._qadr, lib, frame, last, keys, self.lookahead,
+                                          self.env.buffer_len, *self.gate)
         return self.env.set_reference_buffer(state, frames)
 
     def _chunk_fn(self, params, tparams, gen, batch: Batch, state, t0):

@@ -187,12 +187,14 @@ def eval_section(methods: Sequence[Any], clips: Sequence[Any], seed: int = 0, pe
     (on-reference and Gaussian off-reference measures; the CLI adds rollout states). '' if none."""
     from eval import policy
 
-    rows = []
+    rows, seen = [], set()
     if not any(c.length > 12 + 2 for c in clips):  # no clip longer than a horizon: nothing to probe
         return ""
     for m in methods:
-        if not m.generator:
+        key = (m.generator, tuple(sorted(m.sampler_overrides().items())), m.option("lookahead"))
+        if not m.generator or key in seen:  # e.g. a gated row: the same generator and sampler, probed once
             continue
+        seen.add(key)
         t0 = time.perf_counter()
         gen = policy.load_generator(m.generator, m.sampler_overrides())
         la = m.option("lookahead")

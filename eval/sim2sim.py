@@ -12,8 +12,9 @@ Methods (see eval.policy): NAME=TRACKER[+GENERATOR][@key=value,...]; either part
 `onnx:policy.onnx`, `onnx:generator.onnx` (eval.onnx_policy, onnxruntime). Without --method the checkpoints in
 --checkpoints are used: tracker/policy.msgpack ("iFSQ", or "MLP" for an MLP tracker), the baselines
 tracker_<policy>/policy.msgpack ("MLP", "Transformer", "VQ-VAE", "iFSQ BM", "iFSQ +H"),
-generator/generator.msgpack ("Heracles" = tracker + generator) and every generator_<tag>/generator.msgpack
-("Heracles <tag>", e.g. ablations). Without any, smoke checkpoints are trained first into runs/smoke_tracker
+generator/generator.msgpack ("Heracles" = tracker + generator; "Heracles gated" = the same with our gate,
+generator only off the reference: `GATE`) and every generator_<tag>/generator.msgpack ("Heracles <tag>", e.g.
+ablations). Without any, smoke checkpoints are trained first into runs/smoke_tracker
 and runs/smoke_generator (reused when present) and the run says so. A --method whose checkpoint folder does
 not exist is skipped with a note.
 
@@ -56,6 +57,11 @@ ROW_NAMES = {"ifsq": "iFSQ", "mlp": "MLP", "transformer": "Transformer", "vqvae"
              "ifsq_h": "iFSQ +H"}  # train.tracker --policy -> the paper's Tab. 4 row
 
 
+# The gate of the "Heracles gated" row (eval.heracles.GatedPlanner): root height error 0.1 m, root angle 0.3 rad.
+# Set once, a priori (2026-12-14, when the gate was a diagnostic), never tuned on the held-out clips.
+GATE = (("gate_height", 0.1), ("gate_tilt", 0.3))
+
+
 def _policy_kind(path: pathlib.Path) -> str:
     side = path.with_name(path.name + ".json")
     try:
@@ -79,6 +85,7 @@ def default_methods(ckpt_dir: str | pathlib.Path) -> list[MethodSpec]:
     gen = d / "generator" / "generator.msgpack"
     if gen.is_file():
         out.append(MethodSpec("Heracles", str(trk), str(gen)))
+        out.append(MethodSpec("Heracles gated", str(trk), str(gen), GATE))
     for g in sorted(d.glob("generator_*/generator.msgpack")):
         out.append(MethodSpec(f"Heracles {g.parent.name.removeprefix('generator_')}", str(trk), str(g)))
     return out

@@ -73,10 +73,11 @@ pack() {
   ls -la "$OUT"
 }
 mjx_push() {  # $1: seconds. Issue #16: CR vs push size (full set, PUSH_REPEATS direction draws per window and
-  # size), tracker vs Heracles, plus the unpushed full and fall-and-recovery rows for the CPU-vs-MJX agreement
+  # size), tracker vs Heracles gated and always-on, plus the unpushed full and fall-and-recovery rows for the CPU-vs-MJX agreement
   local G=${MJX_GEN:-checkpoints/generator} P=${MJX_TRACKER:-checkpoints/tracker/policy.msgpack} ml=$1
   [ -n "${MJX_LIMIT:-}" ] && [ "$MJX_LIMIT" -lt "$ml" ] && ml=$MJX_LIMIT
-  timeout "$ml" python3 -m eval.mjx_eval --method "iFSQ=$P" --method "Heracles=$P+$G" \
+  timeout "$ml" python3 -m eval.mjx_eval --method "iFSQ=$P" --method "Heracles gated=$P+$G@gate_height=0.1,gate_tilt=0.3" \
+    --method "Heracles=$P+$G" \
     --motions data_cache/test_real.npz --impl "${MJX_IMPL:-${IMPL:-warp}}" --envs "${MJX_ENVS:-16384}" \
     --sets full fall_recovery --push-sweep 0 0.25 0.5 0.75 1 1.25 1.5 1.75 2 --push-repeats "${PUSH_REPEATS:-16}" \
     --out "$R/mjx_push" > "$R/mjx_push.log" 2>&1

@@ -38,8 +38,9 @@ def test_parse_method():
 
 def test_default_methods(ckpts, tmp_path):
     ms = sim2sim.default_methods(ckpts)
-    assert [m.name for m in ms] == ["iFSQ", "Heracles"]
+    assert [m.name for m in ms] == ["iFSQ", "Heracles", "Heracles gated"]
     assert ms[1].generator.endswith("generator/generator.msgpack") and ms[0].tracker == ms[1].tracker
+    assert ms[2].generator == ms[1].generator and ms[2].option("gate_height") == 0.1 and ms[1].options == ()
     assert sim2sim.default_methods(tmp_path) == []
 
 

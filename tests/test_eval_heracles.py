@@ -164,3 +164,43 @@ def test_gated_planner_switches_on_the_root_deviation(env):
     assert (always(sim, clip.win, 5, 0) == 7.0).all()
     spec = policy.parse_method("H=a+b@gate_height=0.1,gate_tilt=0.3")
     assert (spec.option("gate_height"), spec.option("gate_tilt")) == (0.1, 0.3)
+
+
+def test_mjx_gate_plans_only_off_the_reference(env):
+    """heracles_jax.generator.loop's gate (the batched evaluator's GatedPlanner): the same two deviations as
+    above switch an env to the plan; an env on the reference gets the library buffer, and a batch with no env
+    off the reference skips the generator (its buffer is the library's)."""
+    import jax
+    import jax.numpy as jnp
+
+    from heracles_jax.generator import loop
+
+    *_rest, gen_path, _clips = env
+    gen = policy.load_generator(gen_path)
+    cl = synthetic.synthetic_clips()
+    lib, _ = library.library_from_clips([cl[2], cl[3]], fk="host")
+    f = library.get_frame(lib, jnp.asarray([5]))
+    on = np.concatenate([f.root_pos[0], f.root_quat[0], f.joint_pos[0]]).astype(np.float32)
+    lifted, tilted = on.copy(), on.copy()
+    lifted[2] += 0.1
+    turn = np.array([np.cos(0.15), np.sin(0.15), 0.0, 0.0])  # 0.3 rad about the root's x axis
+    tilted[3:7] = rot.quat_mul(tilted[3:7].astype(np.float64), turn)
+    qpos, adr = jnp.asarray(np.stack([on, lifted, tilted])), jnp.arange(7, 36)
+    frame, last = jnp.full((3,), 5), jnp.full((3,), int(lib.clip_length[0]) - 1)
+    np.testing.assert_array_equal(loop.off_reference(qpos, lib, frame, 0.05, 0.2), [False, True, True])
+    np.testing.assert_array_equal(loop.off_reference(qpos, lib, frame, 0.05, 0.35), [False, True, False])
+    H, L = gen.cfg.horizon_frames, 12
+    keys = loop.episode_keys(gen.cfg, jnp.arange(3), jnp.int32(0))
+    gated = jax.jit(lambda q, fr, la, k: loop.gated_buffer((gen.params, gen.stats), gen.cfg, q, adr, lib, fr, la,
+                                                           k, H, L, 0.05, 0.2))
+    buf, off = gated(qpos, frame, last, keys)
+    lib_buf = loop.library_buffer(lib, frame, last, L)
+    plan = loop.replan_buffer((gen.params, gen.stats), gen.cfg, loop.robot_state(qpos, adr), lib, frame, last, keys,
+                              H, L)
+    for k in loop.REF_FIELDS:
+        np.testing.assert_allclose(buf[k][0], lib_buf[k][0], atol=1e-6, err_msg=k)
+        np.testing.assert_allclose(buf[k][1:], plan[k][1:], rtol=1e-5, atol=1e-5, err_msg=k)
+    assert np.abs(np.asarray(plan["joint_pos"][0]) - np.asarray(lib_buf["joint_pos"][0])).max() > 1e-3  # not trivial
+    calm, _ = gated(qpos[jnp.asarray([0, 0, 0])], frame, last, keys)
+    for k in loop.REF_FIELDS:
+        np.testing.assert_allclose(calm[k], lib_buf[k][jnp.asarray([0, 0, 0])], atol=1e-6, err_msg=k)

@@ -11,6 +11,11 @@ plan frames 0 .. H (frame 0 = the robot's current pose, inpainted), then library
 clamped at `last` (the clip's or window's last frame), `buffer_length` frames in all. The plan heads for
 the library frame min(f + lookahead, last); a generator with `model.cond_time` also reads the lookahead
 as its time to the target. `sampler_overrides` parses the `k=v,...` sampler options of the CLIs.
+
+The gate (`gated_buffer`, our extension; the paper replans always): the plan only for envs off the
+reference (root height error > `height` m or root angle > `tilt` rad to the library frame at t), the
+library frames otherwise, as `eval.heracles.GatedPlanner` does on the CPU. The generator runs only when some
+env of the batch is off the reference.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from heracles_jax import rotations as rot
 from heracles_jax.generator import flow
 from heracles_jax.generator.config import GeneratorConfig, SamplerConfig
 from heracles_jax.generator.densify import RefFrames
@@ -85,6 +91,36 @@ def replan_buffer(gen: tuple[Any, Any], cfg: GeneratorConfig, rs: RobotState, li
     target = target_frames(lib, frame, last, lookahead)
     plan = plan_frames_keyed(gen, cfg, rs, target, keys, float(max(lookahead, 1)))
     return with_library_tail(plan, lib, frame + cfg.horizon_frames + 1, last, length)
+
+
+def library_buffer(lib: mlib.MotionLibrary, frame: jax.Array, last: jax.Array,
+                   length: int) -> dict[str, jax.Array]:
+    """The buffer of a robot that follows the library: frames frame .. frame + length - 1, clamped at last."""
+    idx = jnp.minimum(frame[:, None] + jnp.arange(length)[None], last[:, None])
+    f = mlib.get_frame(lib, idx)
+    return {k: getattr(f, k) for k in REF_FIELDS}
+
+
+def off_reference(qpos: jax.Array, lib: mlib.MotionLibrary, frame: jax.Array, height: float,
+                  tilt: float) -> jax.Array:
+    """(n,) bool: root height error > height (m) or root angle > tilt (rad) to the library frame `frame`."""
+    ref = mlib.get_frame(lib, frame)
+    angle = rot.quat_angle_error(qpos[:, 3:7], ref.root_quat)
+    return (jnp.abs(qpos[:, 2] - ref.root_pos[:, 2]) > height) | (angle > tilt)
+
+
+def gated_buffer(gen: tuple[Any, Any], cfg: GeneratorConfig, qpos: jax.Array, qpos_adr: jax.Array,
+                 lib: mlib.MotionLibrary, frame: jax.Array, last: jax.Array, keys: jax.Array, lookahead: int,
+                 length: int, height: float, tilt: float) -> tuple[dict[str, jax.Array], jax.Array]:
+    """(buffer, off): `replan_buffer` for the envs off the reference, `library_buffer` for the others."""
+    off = off_reference(qpos, lib, frame, height, tilt)
+    library = library_buffer(lib, frame, last, length)
+
+    def planned(_):
+        plan = replan_buffer(gen, cfg, robot_state(qpos, qpos_adr), lib, frame, last, keys, lookahead, length)
+        return {k: jnp.where(off.reshape((-1,) + (1,) * (v.ndim - 1)), plan[k], v) for k, v in library.items()}
+
+    return jax.lax.cond(jnp.any(off), planned, lambda _: library, None), off
 
 
 def sampler_overrides(text: str) -> dict[str, Any]:
