@@ -28,7 +28,6 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
-import math  # noqa: E402
 import pathlib  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -101,11 +100,10 @@ def _runner(method: MethodSpec, cfg: MJXEvalConfig, trackers: dict[str, Any]):
     if key not in trackers:
         trackers[key] = policy.load_tracker(method.tracker)
     gen = policy.load_generator(method.generator, method.sampler_overrides()) if method.generator else None
-    h, a = method.option("gate_height"), method.option("gate_tilt")
-    gate = None if h is None and a is None else (h if h is not None else math.inf, a if a is not None else math.inf)
     return mjx_rollout.BatchRunner(trackers[key], cfg.num_envs, cfg.impl, gen,
                                    replan_every=int(method.option("replan_every", 2)),
-                                   lookahead=method.option("lookahead"), chunk_steps=cfg.chunk_steps, gate=gate)
+                                   lookahead=method.option("lookahead"), chunk_steps=cfg.chunk_steps,
+                                   gate=method.gate())
 
 
 def _result(job: Job, err, sim: int, stopped: bool, unstable: bool, kicks: dict, runner, wall: float,

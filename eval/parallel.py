@@ -59,9 +59,8 @@ class Session:
             if spec.generator:
                 gen = policy.load_generator(spec.generator, spec.sampler_overrides())
                 planner = hz.Planner(gen, base.observer, lookahead=spec.option("lookahead"))
-                if spec.option("gate_height") is not None or spec.option("gate_tilt") is not None:
-                    planner = hz.GatedPlanner(planner, base.observer, spec.option("gate_height", float("inf")),
-                                              spec.option("gate_tilt", float("inf")))
+                if spec.gate() is not None:
+                    planner = hz.GatedPlanner(planner, base.observer, *spec.gate())
                 r = Runner(base.tracker, planner, share=base)
             else:
                 r = base

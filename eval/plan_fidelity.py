@@ -191,13 +191,13 @@ def eval_section(methods: Sequence[Any], clips: Sequence[Any], seed: int = 0, pe
     if not any(c.length > 12 + 2 for c in clips):  # no clip longer than a horizon: nothing to probe
         return ""
     for m in methods:
-        key = (m.generator, tuple(sorted(m.sampler_overrides().items())), m.option("lookahead"))
+        over, la = m.sampler_overrides(), m.option("lookahead")
+        key = (m.generator, tuple(sorted(over.items())), la)
         if not m.generator or key in seen:  # e.g. a gated row: the same generator and sampler, probed once
             continue
         seen.add(key)
         t0 = time.perf_counter()
-        gen = policy.load_generator(m.generator, m.sampler_overrides())
-        la = m.option("lookahead")
+        gen = policy.load_generator(m.generator, over)
         res = probe(fc.GeneratorPlanner(gen), clips, gen.cfg.horizon_frames, gen.cfg.fps, la, per_clip, seed)
         ok, _ = check(res)
         a, w, g = res["on_ref"]["all"], res["window"], res["off_ref"]["gauss 0.3 rad"]["summary"]

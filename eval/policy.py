@@ -8,7 +8,7 @@ A method is a tracker, optionally driven by a generator (Heracles mode). On the 
 e.g. `iFSQ=checkpoints/tracker/policy.msgpack`, `Heracles=ckpt/tracker/policy.msgpack+ckpt/generator`,
 `w/o warm start=ckpt/tracker/policy.msgpack+ckpt/generator@warm_start=0`. Options override the generator's
 sampler (warm_start, inpaint, noise_scale, steps, t_start, fixed_noise) or the closed loop (replan_every,
-lookahead; gate_height / gate_tilt: the diagnostic eval.heracles.GatedPlanner, generator only off the
+lookahead; gate_height / gate_tilt: eval.heracles.GatedPlanner (MethodSpec.gate), generator only off the
 reference).
 
 Either part may be an exported ONNX graph (`python -m eval.export`, run by onnxruntime; `eval.onnx_policy`):
@@ -52,6 +52,14 @@ class MethodSpec:
 
     def sampler_overrides(self) -> dict[str, Any]:
         return {k: v for k, v in self.options if k in SAMPLER_KEYS}
+
+    def gate(self) -> tuple[float, float] | None:
+        """(height m, tilt rad) of eval.heracles.GatedPlanner when either option is given (the other is then
+        inf: never trips), else None (the generator replans always)."""
+        h, a = self.option("gate_height"), self.option("gate_tilt")
+        if h is None and a is None:
+            return None
+        return (float("inf") if h is None else float(h), float("inf") if a is None else float(a))
 
 
 def _value(text: str) -> Any:

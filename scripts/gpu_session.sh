@@ -53,12 +53,10 @@ pack() {
     du -sh "$run"/ckpt* "$run"/checkpoints* 2>/dev/null > "$R/$name/checkpoint_sizes.txt"
   done
   [ -f "$HJ/tracker/learner.json" ] && cp "$HJ"/tracker/learner.* "$OUT/"
-  if [ -f "$HJ/tracker_ft/learner.json" ] && [ "$HJ/tracker_ft" -nt "$HJ/.call_start" ]; then
-    for f in "$HJ"/tracker_ft/learner.*; do cp "$f" "$OUT/ft_$(basename "$f")"; done
-  fi
-  # baselines' learner states (issue #14: they continue in the next session from checkpoints/tracker_<name>)
+  # the other runs' learner states as <name>_learner.*: the FT sibling (ft_) and the baselines (issue #14: they
+  # continue in the next session from checkpoints/tracker_<name>)
   for run in "$HJ"/tracker_*; do
-    name=$(basename "$run"); [ "$name" = tracker_ft ] && continue
+    name=$(basename "$run")
     [ -f "$run/learner.json" ] && [ "$run" -nt "$HJ/.call_start" ] || continue
     for f in "$run"/learner.*; do cp "$f" "$OUT/${name#tracker_}_$(basename "$f")"; done
   done

@@ -163,7 +163,9 @@ def test_gated_planner_switches_on_the_root_deviation(env):
     always = hz.GatedPlanner(_Marked(), base.observer, height=-1.0, tilt=-1.0)
     assert (always(sim, clip.win, 5, 0) == 7.0).all()
     spec = policy.parse_method("H=a+b@gate_height=0.1,gate_tilt=0.3")
-    assert (spec.option("gate_height"), spec.option("gate_tilt")) == (0.1, 0.3)
+    assert (spec.option("gate_height"), spec.option("gate_tilt")) == (0.1, 0.3) and spec.gate() == (0.1, 0.3)
+    assert policy.parse_method("H=a+b@gate_tilt=0.3").gate() == (float("inf"), 0.3)
+    assert policy.parse_method("H=a+b@t_start=0.3").gate() is None
 
 
 def test_mjx_gate_plans_only_off_the_reference(env):
