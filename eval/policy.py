@@ -97,6 +97,10 @@ def parse_method(spec: str) -> MethodSpec:
             val = _value(v)
             if k in ("warm_start", "inpaint", "fixed_noise"):
                 val = bool(val)
+            elif k in LOOP_KEYS and (isinstance(val, (bool, str))
+                                     or (k in ("replan_every", "lookahead") and not isinstance(val, int))):
+                kind = "an integer" if k in ("replan_every", "lookahead") else "a number"
+                raise ValueError(f"method {name!r}: option {k}={v.strip()!r} is not {kind}")
             opts.append((k, val))
     tracker, _, gen = rest.partition("+")
     if not name or not tracker:

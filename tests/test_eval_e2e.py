@@ -34,6 +34,11 @@ def test_parse_method():
         parse_method("A=x+y@warm=1")
     with pytest.raises(ValueError, match="without a generator"):
         parse_method("A=x@warm_start=0")
+    with pytest.raises(ValueError, match="gate_height='abc' is not a number"):
+        parse_method("A=x+y@gate_height=abc")
+    with pytest.raises(ValueError, match="lookahead='1.5' is not an integer"):
+        parse_method("A=x+y@lookahead=1.5")
+    assert parse_method("A=x+y@gate_tilt=1").gate() == (float("inf"), 1.0)
 
 
 def test_default_methods(ckpts, tmp_path):
