@@ -26,12 +26,17 @@ Layout (chosen for cost: the generator runs only where its plans are read):
   library window, exactly as TrackingEnv(reference="library"): a stale plan of the previous episode is never
   read, and with fraction 0 the env equals the library env (same keys, same observations, rewards, dones).
   Training's reference perturbations (DR) are drawn for planned windows as for library ones.
+- The gate (`gate=(height, tilt)`, train.tracker `--generator-gate`; as the gated Heracles loop of the
+  evaluators, `loop.gated_buffer`): at a replan, only the slots off the reference (root height error > height
+  m or root angle > tilt rad to the library frame) get a plan; the others read the library until the next
+  replan tick. Without it every slot replans (the paper's loop).
 - Rewards, terminations and the critic's privileged observation compare with the library reference.
 
 Metrics (per env, averaged by the trainer as `env/mix/...`): 'mix/generator' (1 on slots: its mean is the
-generator-fed share), 'mix/score_generator' / 'mix/score_library' and 'mix/terminated_generator' /
-'mix/terminated_library': the per-step tracking score and failure rate, scaled by n/G (n/(n − G)) on the
-group's envs and 0 elsewhere, so their batch mean is the group's mean.
+generator-fed share), 'mix/planned' (the share of slots whose window reads a plan), 'mix/score_generator' /
+'mix/score_library' and 'mix/terminated_generator' / 'mix/terminated_library': the per-step tracking score
+and failure rate, scaled by n/G (n/(n − G)) on the group's envs and 0 elsewhere, so their batch mean is the
+group's mean.
 
 `sampler.fixed_noise` (one noise draw per episode) is not honoured: every replan draws fresh noise.
 """
@@ -68,12 +73,15 @@ class GeneratorMixConfig:
     fraction: float = 0.25  # share of envs fed by the generator
     replan_every: int = 2  # control steps between replans (the closed loop's N_exec)
     sampler: tuple[tuple[str, Any], ...] = ()  # SamplerConfig overrides, e.g. (("t_start", 0.3),)
+    gate: tuple[float, ...] = ()  # (height m, tilt rad): plans only for slots off the reference; () = always
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.fraction <= 1.0:
             raise ValueError(f"generator fraction must be in [0, 1], got {self.fraction}")
         if self.replan_every < 1:
             raise ValueError(f"generator replan_every must be >= 1, got {self.replan_every}")
+        if self.gate and (len(self.gate) != 2 or min(self.gate) <= 0):
+            raise ValueError(f"generator gate must be (height m, tilt rad), both > 0, got {self.gate}")
 
     @property
     def enabled(self) -> bool:
@@ -103,10 +111,11 @@ class GeneratorMixEnv(TrackingEnv):
     """TrackingEnv (buffer mode) whose first G envs read the generator's plans (module docstring)."""
 
     def __init__(self, cfg: EnvConfig, num_envs: int, generator: GeneratorConfig, fraction: float = 0.25,
-                 replan_every: int = 2):
-        GeneratorMixConfig(fraction=fraction, replan_every=replan_every)  # range checks
+                 replan_every: int = 2, gate: tuple[float, ...] = ()):
+        GeneratorMixConfig(fraction=fraction, replan_every=replan_every, gate=tuple(gate))  # range checks
         self.gen_cfg = generator
         self.fraction, self.replan_every = float(fraction), int(replan_every)
+        self.gate = tuple(float(x) for x in gate)
         self.lookahead = int(generator.horizon_frames)
         super().__init__(cfg, num_envs, reference="buffer",
                          buffer_len=loop.buffer_length(self.lookahead, cfg.window, self.replan_every))
@@ -155,7 +164,7 @@ class GeneratorMixEnv(TrackingEnv):
             new = jax.lax.cond(tick[0] % self.replan_every == 0,
                                lambda c: self._replan(c, info, state.data.qpos, params, g), lambda c: c, cur)
             info["ref_buf"], obs["ref_window"], info["planned"] = new
-        met = {**state.metrics, **self._mix_metrics(state.metrics, n, g)}
+        met = {**state.metrics, **self._mix_metrics(state.metrics, n, g, info["planned"])}
         return state.replace(info=info, obs=obs, metrics=met)
 
     def _replan(self, cur: tuple, info: dict, qpos: jax.Array, params: MixParams, g: int) -> tuple:
@@ -163,14 +172,18 @@ class GeneratorMixEnv(TrackingEnv):
         buf, window, planned = cur
         frame, rng, q = info["frame"][:g], info["rng"][:g], qpos[:g]
         salt = lambda s: jax.vmap(lambda k: jax.random.fold_in(k, s))(rng)  # noqa: E731
-        frames = loop.replan_buffer((params.gen_params, params.gen_stats), self.gen_cfg,
-                                    loop.robot_state(q, self._qadr), params.lib, frame,
-                                    mlib.clip_last_index(params.lib, frame), salt(PLAN_SALT), self.lookahead,
-                                    self.buffer_len)
+        gen, last = (params.gen_params, params.gen_stats), mlib.clip_last_index(params.lib, frame)
+        if self.gate:  # library frames for the slots on the reference (their window = the library window)
+            frames, on_plan = loop.gated_buffer(gen, self.gen_cfg, q, self._qadr, params.lib, frame, last,
+                                                salt(PLAN_SALT), self.lookahead, self.buffer_len, *self.gate)
+        else:
+            frames = loop.replan_buffer(gen, self.gen_cfg, loop.robot_state(q, self._qadr), params.lib, frame,
+                                        last, salt(PLAN_SALT), self.lookahead, self.buffer_len)
+            on_plan = jnp.ones(g, bool)
         new = RefBuffer(ptr=jnp.zeros(g, jnp.int32), **frames)
         win = jax.vmap(self._window_obs)(salt(OBS_SALT), new, q[:, 3:7])
         buf = jax.tree.map(lambda full, part: full.at[:g].set(part.astype(full.dtype)), buf, new)
-        return buf, window.at[:g].set(win), planned.at[:g].set(True)
+        return buf, window.at[:g].set(win), planned.at[:g].set(on_plan)
 
     def _window_obs(self, key: jax.Array, buf: RefBuffer, robot_quat: jax.Array) -> jax.Array:
         """The actor's 'ref_window' from buffer frames 0 .. W − 1 with training's reference perturbations
@@ -186,15 +199,20 @@ class GeneratorMixEnv(TrackingEnv):
     def _mix_keys(self) -> list[str]:
         keys = ["mix/generator"]
         if self.fraction > 0:
-            keys += ["mix/score_generator", "mix/terminated_generator"]
+            keys += ["mix/score_generator", "mix/terminated_generator", "mix/planned"]
         if self.fraction < 1:
             keys += ["mix/score_library", "mix/terminated_library"]
         return keys
 
-    def _mix_metrics(self, met: dict[str, jax.Array], n: int, g: int) -> dict[str, jax.Array]:
-        """Per-env metrics whose batch means are the generator-fed share and each group's means."""
+    def _mix_metrics(self, met: dict[str, jax.Array], n: int, g: int, planned: jax.Array
+                     ) -> dict[str, jax.Array]:
+        """Per-env metrics whose batch means are the generator-fed share, each group's means and the share
+        of the generator-fed envs whose window reads a plan ('mix/planned': below 1 after auto-resets and,
+        with the gate, for slots on the reference)."""
         gen = (jnp.arange(n) < g).astype(jnp.float32)
         out = {"mix/generator": gen}
+        if g:
+            out["mix/planned"] = planned.astype(jnp.float32) * gen * (n / g)
         groups = {"generator": (gen, n / max(g, 1)), "library": (1.0 - gen, n / max(n - g, 1))}
         for name, (mask, scale) in groups.items():
             if f"mix/score_{name}" in self._mix_keys():
@@ -212,5 +230,5 @@ def make_env(cfg: EnvConfig, num_envs: int, mix: GeneratorMixConfig, lib: mlib.M
         return env, env.make_params(lib)
     gen_params, gen_stats, gen_cfg = generator_io.load_generator(mix.path)
     env = GeneratorMixEnv(cfg, num_envs, loop.with_sampler(gen_cfg, dict(mix.sampler)), mix.fraction,
-                          mix.replan_every)
+                          mix.replan_every, mix.gate)
     return env, env.make_params(lib, gen_params, gen_stats)

@@ -131,10 +131,40 @@ def test_generator_envs_read_plans(rollouts):
 
 
 def test_mix_metrics(rollouts):
-    m = rollouts["mix_states"][-1].metrics
+    s = rollouts["mix_states"][-1]
+    m = s.metrics
     np.testing.assert_allclose(m["mix/generator"], [1, 1, 0, 0])
+    np.testing.assert_allclose(m["mix/planned"].mean(), s.info["planned"][:G].mean(), rtol=1e-6)
     np.testing.assert_allclose(m["mix/score_generator"].mean(), m["score"][:G].mean(), rtol=1e-6)
     np.testing.assert_allclose(m["mix/score_library"].mean(), m["score"][G:].mean(), rtol=1e-6)
+
+
+def test_gated_replan(rollouts):
+    """gate=(0.1 m, 0.3 rad): at a replan, the slot lifted 0.5 m off its reference gets the plan from its pose;
+    the slot put exactly on its reference frame gets library frames (planned False, window = library)."""
+    lib, mix, s = rollouts["lib"], rollouts["mix"], rollouts["mix_states"][4]
+    gated = GeneratorMixEnv(CFG, N, GCFG, fraction=0.5, gate=(0.1, 0.3))
+    with pytest.raises(ValueError, match="gate"):
+        GeneratorMixEnv(CFG, N, GCFG, fraction=0.5, gate=(0.1,))
+    ref = mlib.get_frame(lib, jnp.asarray(s.info["frame"]))
+    qpos = np.array(s.data.qpos)
+    qpos[1, :3], qpos[1, 3:7] = ref.root_pos[1], ref.root_quat[1]
+    qpos[0, 2] = ref.root_pos[0, 2] + 0.5
+    cur = (s.info["ref_buf"], s.obs["ref_window"], s.info["planned"])
+    params = mix.make_params(lib, *rollouts["gen"])
+    buf, win, planned = jax.device_get(jax.jit(lambda c, i, q, p: gated._replan(c, i, q, p, G))(
+        cur, s.info, jnp.asarray(qpos), params))
+    np.testing.assert_array_equal(planned, [True, False, False, False])
+    exp = _expected_buffer(rollouts, s.replace(data=s.data.replace(qpos=qpos)))
+    frame = jnp.asarray(s.info["frame"][:G])
+    libbuf = jax.device_get(loop.library_buffer(lib, frame, mlib.clip_last_index(lib, frame), mix.buffer_len))
+    for f in loop.REF_FIELDS:
+        np.testing.assert_allclose(getattr(buf, f)[0], exp[f][0], rtol=1e-4, atol=1e-4, err_msg=f)
+        np.testing.assert_allclose(getattr(buf, f)[1], libbuf[f][1], rtol=1e-5, atol=1e-5, err_msg=f)
+    assert np.abs(exp["joint_pos"][0] - libbuf["joint_pos"][0]).max() > 0.05  # the plan is not the library
+    _window_reads(s.replace(obs=dict(s.obs, ref_window=win)), 0, exp["joint_pos"][0], 0)
+    _window_reads(s.replace(obs=dict(s.obs, ref_window=win)), 1, libbuf["joint_pos"][1], 0)
+    np.testing.assert_array_equal(win[G:], s.obs["ref_window"][G:])
 
 
 def test_sampler_overrides():

@@ -32,7 +32,7 @@ def ft_run(tmp_path_factory, generator_dir):
 def test_ppo_with_generator(ft_run, generator_dir):
     conf = json.loads((ft_run / "config.json").read_text())
     assert conf["generator"] == {"path": str(generator_dir.absolute()), "fraction": 0.5, "replan_every": 2,
-                                 "sampler": [["t_start", 0.5], ["noise_scale", 0.0]]}
+                                 "sampler": [["t_start", 0.5], ["noise_scale", 0.0]], "gate": []}
     rows = runlog.CsvLog(ft_run / "metrics.csv", resume=True).read()
     assert list(rows["iteration"]) == [1, 2]
     losses = [k for k in rows if k.startswith("loss/")]
@@ -67,3 +67,11 @@ def test_generator_flags_errors(ft_run, generator_dir):
         tracker.parse(["--generator", str(generator_dir), "--generator-sampler", "warm=1"])
     a = tracker.parse(["--continue", str(ft_run), "--generator-fraction", "1"])  # keeps the run's generator
     assert a.cfg.generator.fraction == 1.0 and a.cfg.generator.path == str(generator_dir.absolute())
+    a = tracker.parse(["--continue", str(ft_run), "--generator-gate", "0.1,0.3"])
+    assert a.cfg.generator.gate == (0.1, 0.3) and a.cfg.generator.fraction == 0.5
+    assert tracker.config_from_dict(json.loads(json.dumps(tracker.checkpoint.config_to_dict(a.cfg)))
+                                    ).generator.gate == (0.1, 0.3)
+    assert tracker.parse(["--continue", str(ft_run), "--generator-gate", "off"]).cfg.generator.gate == ()
+    for bad in ("0.1", "0.1,x", "0,0.3"):
+        with pytest.raises(SystemExit):
+            tracker.parse(["--continue", str(ft_run), "--generator-gate", bad])

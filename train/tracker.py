@@ -241,7 +241,8 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
     t_start, t_last, it_last = time.perf_counter(), time.perf_counter(), start
     print(f"tracker: preset={cfg.preset} policy={cfg.policy} envs={cfg.ppo.num_envs} impl={cfg.env.impl} "
           f"clips={len(meta.clip_names)} bins={env.num_bins} iterations {start}->{cfg.iterations} out={out}"
-          + (f" generator={cfg.generator.path} fraction={cfg.generator.fraction}" if cfg.generator.enabled else ""))
+          + (f" generator={cfg.generator.path} fraction={cfg.generator.fraction}"
+             + (f" gate={cfg.generator.gate}" if cfg.generator.gate else "") if cfg.generator.enabled else ""))
     for it in range(start, cfg.iterations):
         ts, m = iteration_fn(ts)
         done = it + 1
@@ -337,6 +338,9 @@ def parse(argv: list[str] | None = None) -> Args:
                    help="share of the envs fed by the generator (default 0.25)")
     p.add_argument("--generator-sampler", default=None, metavar="K=V,...",
                    help="override the generator's sampler, e.g. t_start=0.3,noise_scale=0 (SamplerConfig fields)")
+    p.add_argument("--generator-gate", default=None, metavar="H,TILT",
+                   help="plans only for generator-fed envs off the reference (root height error > H m or root "
+                        "angle > TILT rad), as the gated Heracles loop (e.g. 0.1,0.3); 'off' = always replan")
     p.add_argument("--overwrite", action="store_true", help="start over in an --out that holds a run")
     p.add_argument("--time-limit", type=float, default=None, metavar="S",
                    help="stop (with a checkpoint) after the first iteration that ends S seconds after the start "
@@ -388,7 +392,8 @@ def parse(argv: list[str] | None = None) -> Args:
 
 def _with_generator_args(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
     """`cfg` with the --generator* options applied (a run's config may carry a generator already)."""
-    given = [f for f in ("generator", "generator_fraction", "generator_sampler") if getattr(a, f) is not None]
+    given = [f for f in ("generator", "generator_fraction", "generator_sampler", "generator_gate")
+             if getattr(a, f) is not None]
     if not given:
         return cfg
     if a.resume:
@@ -397,15 +402,26 @@ def _with_generator_args(p: argparse.ArgumentParser, a: argparse.Namespace, cfg:
     g = cfg.generator
     path = str(pathlib.Path(a.generator).absolute()) if a.generator else g.path
     if not path:
-        p.error("--generator-fraction / --generator-sampler need --generator DIR")
+        p.error("--generator-fraction / --generator-sampler / --generator-gate need --generator DIR")
     try:
         sampler = tuple(loop.sampler_overrides(a.generator_sampler).items()) if a.generator_sampler is not None \
             else g.sampler
-        g = dataclasses.replace(g, path=path, sampler=sampler,
+        gate = g.gate if a.generator_gate is None else _gate(a.generator_gate)
+        g = dataclasses.replace(g, path=path, sampler=sampler, gate=gate,
                                 fraction=g.fraction if a.generator_fraction is None else a.generator_fraction)
     except ValueError as e:
         p.error(str(e))
     return dataclasses.replace(cfg, generator=g)
+
+
+def _gate(text: str) -> tuple[float, ...]:
+    """`--generator-gate` 'H,TILT' -> (H, TILT); 'off' -> ()."""
+    if text.strip().lower() == "off":
+        return ()
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise ValueError(f"--generator-gate {text!r}: expected H,TILT (metres, radians) or 'off'") from None
 
 
 def main(argv: list[str] | None = None) -> None:
