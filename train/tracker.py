@@ -25,80 +25,17 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
-from envs.config import EnvConfig
-from envs.generated import GeneratorMixConfig, make_env
+from envs.generated import make_env
 from heracles_jax import checkpoint, cli, networks, runlog, tree_file
-from heracles_jax import sampler as sampler_lib
 from heracles_jax.generator import loop
 from heracles_jax.motion import load_motions
 from train import ppo
+from train.tracker_config import TrackerConfig, config_from_dict  # noqa: F401 (the CLI's config)
 from train.tracker_policies import POLICIES, PolicyPreset, code_usage_fn, make_aux_loss  # noqa: F401
 
 CURVES = ("episode/return", "episode/length", "episode/score", "reward/mean_step", "env/track/joint_err",
           "env/terminated", "loss/aux",
           "lr/factor", "sampler/entropy", "env/nonfinite", "env/mix/score_generator", "env/mix/score_library")
-
-
-@dataclasses.dataclass(frozen=True)
-class TrackerConfig:
-    preset: str = "smoke"
-    policy: str = "ifsq"  # a POLICIES name: ifsq | mlp | transformer | vqvae | ifsq_bm | ifsq_h
-    iterations: int = 40
-    seed: int = 0
-    motions: tuple[str, ...] = ()  # empty: the synthetic default corpus
-    bin_seconds: float = 1.0
-    checkpoint_every: int = 20
-    log_every: int = 5
-    env: EnvConfig = EnvConfig.smoke()
-    ppo: ppo.PPOConfig = ppo.PPOConfig.smoke()
-    net: networks.TrackerNetConfig = networks.TrackerNetConfig.smoke()
-    sampler: sampler_lib.SamplerConfig = sampler_lib.SamplerConfig.smoke()
-    generator: GeneratorMixConfig = GeneratorMixConfig()  # the generator in the loop (off: path "")
-
-    @classmethod
-    def preset_config(cls, name: str, policy: str = "ifsq") -> TrackerConfig:
-        if policy not in POLICIES:
-            raise ValueError(f"unknown policy {policy!r} ({' | '.join(POLICIES)})")
-        kind, bm, height = POLICIES[policy]
-        obs = dict(bm_obs=bm, height_obs=height)
-        if name == "smoke":
-            # CPU minutes: a smaller initial action noise (std 0.37 instead of 1) so that the action-rate
-            # penalty does not dominate the first iterations of such a short run.
-            net = dataclasses.replace(networks.TrackerNetConfig.smoke(kind), init_log_std=-1.0)
-            return cls(preset=name, policy=policy, iterations=80, env=EnvConfig.smoke(**obs), net=net)
-        if name == "gpu":
-            return cls(preset=name, policy=policy, iterations=3000, checkpoint_every=200, log_every=10,
-                       env=EnvConfig.gpu(**obs), ppo=dataclasses.replace(ppo.PPOConfig.gpu(), num_envs=16384),
-                       net=networks.TrackerNetConfig.gpu(kind), sampler=sampler_lib.SamplerConfig())
-        if name == "paper":
-            return cls(preset=name, policy=policy, iterations=100_000, checkpoint_every=1000, log_every=50,
-                       env=EnvConfig.paper(**obs), ppo=ppo.PPOConfig.paper(),
-                       net=networks.TrackerNetConfig.paper(kind), sampler=sampler_lib.SamplerConfig())
-        raise ValueError(f"unknown preset {name!r} (smoke | gpu | paper)")
-
-
-def config_from_dict(d: dict) -> TrackerConfig:
-    """Inverse of checkpoint.config_to_dict for TrackerConfig (as written to config.json)."""
-    from envs import config as ec
-    from heracles_jax import rewards
-
-    def build(cls, v):
-        if not dataclasses.is_dataclass(cls):
-            return tuple(v) if isinstance(v, list) else v
-        kw = {}
-        hints = {f.name: f for f in dataclasses.fields(cls)}
-        sub = {"env": ec.EnvConfig, "ppo": ppo.PPOConfig, "net": networks.TrackerNetConfig,
-               "sampler": sampler_lib.SamplerConfig, "reward": rewards.RewardConfig,
-               "randomization": ec.RandomizationConfig, "noise": ec.ObsNoiseConfig,
-               "termination": ec.TerminationConfig, "generator": GeneratorMixConfig}
-        for k, val in v.items():
-            if k not in hints:
-                raise ValueError(f"config key {k!r} is not a field of {cls.__name__}")
-            kw[k] = build(sub[k], val) if k in sub and isinstance(val, dict) else (
-                tuple(tuple(x) if isinstance(x, list) else x for x in val) if isinstance(val, list) else val)
-        return cls(**kw)
-
-    return build(TrackerConfig, d)
 
 
 def build(cfg: TrackerConfig, devices=None, phases: bool = False):

@@ -1,0 +1,75 @@
+"""The tracker run's configuration: `TrackerConfig` (frozen, with the `smoke` / `gpu` / `paper` presets for each
+policy of train.tracker_policies) and its inverse of `checkpoint.config_to_dict` (config.json -> config)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from envs.config import EnvConfig
+from envs.generated import GeneratorMixConfig
+from heracles_jax import networks
+from heracles_jax import sampler as sampler_lib
+from train import ppo
+from train.tracker_policies import POLICIES
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackerConfig:
+    preset: str = "smoke"
+    policy: str = "ifsq"  # a POLICIES name: ifsq | mlp | transformer | vqvae | ifsq_bm | ifsq_h
+    iterations: int = 40
+    seed: int = 0
+    motions: tuple[str, ...] = ()  # empty: the synthetic default corpus
+    bin_seconds: float = 1.0
+    checkpoint_every: int = 20
+    log_every: int = 5
+    env: EnvConfig = EnvConfig.smoke()
+    ppo: ppo.PPOConfig = ppo.PPOConfig.smoke()
+    net: networks.TrackerNetConfig = networks.TrackerNetConfig.smoke()
+    sampler: sampler_lib.SamplerConfig = sampler_lib.SamplerConfig.smoke()
+    generator: GeneratorMixConfig = GeneratorMixConfig()  # the generator in the loop (off: path "")
+
+    @classmethod
+    def preset_config(cls, name: str, policy: str = "ifsq") -> TrackerConfig:
+        if policy not in POLICIES:
+            raise ValueError(f"unknown policy {policy!r} ({' | '.join(POLICIES)})")
+        kind, bm, height = POLICIES[policy]
+        obs = dict(bm_obs=bm, height_obs=height)
+        if name == "smoke":
+            # CPU minutes: a smaller initial action noise (std 0.37 instead of 1) so that the action-rate
+            # penalty does not dominate the first iterations of such a short run.
+            net = dataclasses.replace(networks.TrackerNetConfig.smoke(kind), init_log_std=-1.0)
+            return cls(preset=name, policy=policy, iterations=80, env=EnvConfig.smoke(**obs), net=net)
+        if name == "gpu":
+            return cls(preset=name, policy=policy, iterations=3000, checkpoint_every=200, log_every=10,
+                       env=EnvConfig.gpu(**obs), ppo=dataclasses.replace(ppo.PPOConfig.gpu(), num_envs=16384),
+                       net=networks.TrackerNetConfig.gpu(kind), sampler=sampler_lib.SamplerConfig())
+        if name == "paper":
+            return cls(preset=name, policy=policy, iterations=100_000, checkpoint_every=1000, log_every=50,
+                       env=EnvConfig.paper(**obs), ppo=ppo.PPOConfig.paper(),
+                       net=networks.TrackerNetConfig.paper(kind), sampler=sampler_lib.SamplerConfig())
+        raise ValueError(f"unknown preset {name!r} (smoke | gpu | paper)")
+
+
+def config_from_dict(d: dict) -> TrackerConfig:
+    """Inverse of checkpoint.config_to_dict for TrackerConfig (as written to config.json)."""
+    from envs import config as ec
+    from heracles_jax import rewards
+
+    def build(cls, v):
+        if not dataclasses.is_dataclass(cls):
+            return tuple(v) if isinstance(v, list) else v
+        kw = {}
+        hints = {f.name: f for f in dataclasses.fields(cls)}
+        sub = {"env": ec.EnvConfig, "ppo": ppo.PPOConfig, "net": networks.TrackerNetConfig,
+               "sampler": sampler_lib.SamplerConfig, "reward": rewards.RewardConfig,
+               "randomization": ec.RandomizationConfig, "noise": ec.ObsNoiseConfig,
+               "termination": ec.TerminationConfig, "generator": GeneratorMixConfig}
+        for k, val in v.items():
+            if k not in hints:
+                raise ValueError(f"config key {k!r} is not a field of {cls.__name__}")
+            kw[k] = build(sub[k], val) if k in sub and isinstance(val, dict) else (
+                tuple(tuple(x) if isinstance(x, list) else x for x in val) if isinstance(val, list) else val)
+        return cls(**kw)
+
+    return build(TrackerConfig, d)
