@@ -189,15 +189,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _methods(args: argparse.Namespace) -> tuple[list[MethodSpec], str]:
     from eval import sim2sim
-    from eval.policy import parse_method
 
-    if args.method:
-        with cli.bad_input(ValueError):
-            methods, source = [parse_method(m) for m in args.method], "command line"
-    else:
-        methods, source = sim2sim.default_methods(args.checkpoints), f"checkpoints in {args.checkpoints}"
-        if not methods:
-            raise SystemExit(f"error: no tracker in {args.checkpoints}/tracker/policy.msgpack (use --method)")
+    methods, source = sim2sim.given_methods(args)
+    if not methods:
+        raise SystemExit(f"error: no tracker in {args.checkpoints}/tracker/policy.msgpack (use --method)")
     methods = sim2sim.skip_missing_folders(methods)
     sim2sim.check_methods(methods)
     return methods, source

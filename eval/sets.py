@@ -126,6 +126,8 @@ def add_protocol_args(p, sweep_help: str = "push sizes (m/s) for the robustness 
     p.add_argument("--method", action="append", default=[], metavar="NAME=TRACKER[+GEN][@k=v]",
                    help="a method to evaluate (repeatable); default: the checkpoints in --checkpoints")
     p.add_argument("--checkpoints", default=str(root / "checkpoints"), help="shipped checkpoints folder")
+    p.add_argument("--rows", nargs="+", default=None, metavar="NAME",
+                   help="only these rows of the --checkpoints methods, in this order (e.g. iFSQ 'Heracles gated')")
     p.add_argument("--motions", nargs="*", default=None, help="motion files/folders or a library cache "
                    "(default: the synthetic corpus)")
     p.add_argument("--sets", nargs="+", default=list(SET_NAMES), choices=SET_NAMES)

@@ -129,6 +129,19 @@ def _missing_folder(path: str) -> bool:
     return not p.suffix and not p.exists()
 
 
+def select_rows(methods: Sequence[MethodSpec], rows: Sequence[str] | None, where: str) -> list[MethodSpec]:
+    """`--rows`: the named methods of `methods` (the checkpoints' default rows) in the given order; all when
+    rows is None. An unknown name is an error listing the available rows of `where`."""
+    if rows is None:
+        return list(methods)
+    by_name = {m.name: m for m in methods}
+    unknown = [r for r in rows if r not in by_name]
+    if unknown:
+        raise SystemExit(f"error: --rows {', '.join(map(repr, unknown))}: not a row of {where} "
+                         f"(rows: {', '.join(map(repr, by_name)) or 'none'})")
+    return [by_name[r] for r in rows]
+
+
 def skip_missing_folders(methods: Sequence[MethodSpec], log=print) -> list[MethodSpec]:
     """Methods whose tracker or generator folder does not exist are dropped with a printed note (issue #14:
     the README's table command names every baseline folder); a missing *file* stays an error."""
@@ -228,13 +241,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def resolve_methods(args: argparse.Namespace, log=print) -> tuple[list[MethodSpec], str]:
+def given_methods(args: argparse.Namespace) -> tuple[list[MethodSpec], str]:
+    """The methods of the protocol flags (eval.sim2sim and eval.mjx_eval): the --method specs, else the
+    --checkpoints rows (--rows of them); ([], ...) when the checkpoints folder has no tracker."""
     if args.method:
+        if args.rows is not None:
+            raise SystemExit("error: --rows selects rows of --checkpoints; it does not combine with --method")
         with cli.bad_input(ValueError):
             return [parse_method(m) for m in args.method], "command line"
     methods = default_methods(args.checkpoints)
+    return select_rows(methods, args.rows, args.checkpoints) if methods else [], f"checkpoints in {args.checkpoints}"
+
+
+def resolve_methods(args: argparse.Namespace, log=print) -> tuple[list[MethodSpec], str]:
+    methods, source = given_methods(args)
     if methods:
-        return methods, f"checkpoints in {args.checkpoints}"
+        return methods, source
     if args.no_train:
         raise SystemExit(f"error: no tracker in {args.checkpoints}/tracker/policy.msgpack (--no-train)")
     log(f"no shipped checkpoints in {args.checkpoints}: training SMOKE checkpoints (tiny, barely trained; "

@@ -21,8 +21,8 @@
 #   GEN_SET    the generator runs of the gen-bg stage (scripts/gpu_generators.sh: main | ablations)
 #   GEN_LIMIT  seconds for gen-bg (runs beside the tracker on the same GPU, with its own memory share)
 #   FID_ARGS   arguments of `eval.plan_fidelity` for the fidelity stage
-#   MJX_TRACKER / MJX_GEN  the policy file and generator of the mjx-push stage (default: the shipped ones);
-#              MJX_LIMIT caps its seconds, MJX_ENVS its batch, MJX_IMPL its impl; mjx-push-bg runs it in the
+#   MJX_CKPTS / MJX_ROWS  the checkpoints folder and its rows (';'-separated) of the mjx-push stage (default:
+#              checkpoints, "iFSQ;Heracles gated;Heracles"); MJX_LIMIT caps its seconds, MJX_ENVS its batch, MJX_IMPL its impl; mjx-push-bg runs it in the
 #              background beside later stages with MJX_MEM of the GPU memory (default 0.25)
 #   FID        0: gen-bg runs skip their fidelity tables
 #   BASELINES  the baseline stage's policies (Tab. 4: mlp transformer vqvae ifsq_bm ifsq_h), trained from scratch
@@ -71,11 +71,12 @@ pack() {
   ls -la "$OUT"
 }
 mjx_push() {  # $1: seconds. Issue #16: CR vs push size (full set, PUSH_REPEATS direction draws per window and
-  # size), tracker vs Heracles gated and always-on, plus the unpushed full and fall-and-recovery rows for the CPU-vs-MJX agreement
-  local G=${MJX_GEN:-checkpoints/generator} P=${MJX_TRACKER:-checkpoints/tracker/policy.msgpack} ml=$1
+  # size) of the MJX_ROWS of MJX_CKPTS (default: iFSQ, Heracles gated and always-on Heracles of checkpoints/),
+  # plus the unpushed full and fall-and-recovery rows for the CPU-vs-MJX agreement
+  local ml=$1 rows=()
   [ -n "${MJX_LIMIT:-}" ] && [ "$MJX_LIMIT" -lt "$ml" ] && ml=$MJX_LIMIT
-  timeout "$ml" python3 -m eval.mjx_eval --method "iFSQ=$P" --method "Heracles gated=$P+$G@gate_height=0.1,gate_tilt=0.3" \
-    --method "Heracles=$P+$G" \
+  IFS=';' read -r -a rows <<< "${MJX_ROWS:-iFSQ;Heracles gated;Heracles}"
+  timeout "$ml" python3 -m eval.mjx_eval --checkpoints "${MJX_CKPTS:-checkpoints}" --rows "${rows[@]}" \
     --motions data_cache/test_real.npz --impl "${MJX_IMPL:-${IMPL:-warp}}" --envs "${MJX_ENVS:-16384}" \
     --sets full fall_recovery --push-sweep 0 0.25 0.5 0.75 1 1.25 1.5 1.75 2 --push-repeats "${PUSH_REPEATS:-16}" \
     --out "$R/mjx_push" > "$R/mjx_push.log" 2>&1

@@ -49,6 +49,19 @@ def test_default_methods(ckpts, tmp_path):
     assert sim2sim.default_methods(tmp_path) == []
 
 
+def test_rows(ckpts):
+    """--rows picks default rows by name, in the given order; an unknown row or --rows with --method is an
+    error naming the problem."""
+    args = sim2sim.build_parser().parse_args(["--checkpoints", str(ckpts), "--rows", "Heracles gated", "iFSQ"])
+    ms, source = sim2sim.given_methods(args)
+    assert [m.name for m in ms] == ["Heracles gated", "iFSQ"] and str(ckpts) in source
+    with pytest.raises(SystemExit, match="'Heracles nokin': not a row of .*rows: 'iFSQ', 'Heracles'"):
+        sim2sim.given_methods(sim2sim.build_parser().parse_args(
+            ["--checkpoints", str(ckpts), "--rows", "iFSQ", "Heracles nokin"]))
+    with pytest.raises(SystemExit, match="does not combine with --method"):
+        sim2sim.given_methods(sim2sim.build_parser().parse_args(["--method", "A=x", "--rows", "iFSQ"]))
+
+
 def test_sim2sim_writes_tables(ckpts, tmp_path):
     out = tmp_path / "eval"
     trk, gen = ckpts / "tracker", ckpts / "generator" / "generator.msgpack"
