@@ -173,13 +173,9 @@ class GeneratorMixEnv(TrackingEnv):
         frame, rng, q = info["frame"][:g], info["rng"][:g], qpos[:g]
         salt = lambda s: jax.vmap(lambda k: jax.random.fold_in(k, s))(rng)  # noqa: E731
         gen, last = (params.gen_params, params.gen_stats), mlib.clip_last_index(params.lib, frame)
-        if self.gate:  # library frames for the slots on the reference (their window = the library window)
-            frames, on_plan = loop.gated_buffer(gen, self.gen_cfg, q, self._qadr, params.lib, frame, last,
-                                                salt(PLAN_SALT), self.lookahead, self.buffer_len, *self.gate)
-        else:
-            frames = loop.replan_buffer(gen, self.gen_cfg, loop.robot_state(q, self._qadr), params.lib, frame,
-                                        last, salt(PLAN_SALT), self.lookahead, self.buffer_len)
-            on_plan = jnp.ones(g, bool)
+        # with the gate, library frames for the slots on the reference (their window = the library window)
+        frames, on_plan = loop.planned_buffer(gen, self.gen_cfg, q, self._qadr, params.lib, frame, last,
+                                              salt(PLAN_SALT), self.lookahead, self.buffer_len, self.gate or None)
         new = RefBuffer(ptr=jnp.zeros(g, jnp.int32), **frames)
         win = jax.vmap(self._window_obs)(salt(OBS_SALT), new, q[:, 3:7])
         buf = jax.tree.map(lambda full, part: full.at[:g].set(part.astype(full.dtype)), buf, new)

@@ -157,13 +157,9 @@ class BatchRunner:
         gate, only off the reference: eval.heracles.GatedPlanner)."""
         cfg, qpos = self.generator.cfg, state.data.qpos
         frame, last = batch.start + t, batch.start + batch.length - 1
-        keys = loop.episode_keys(cfg, batch.seed, t)
-        if self.gate is None:
-            frames = loop.replan_buffer(gen, cfg, loop.robot_state(qpos, self._qadr), lib, frame, last, keys,
-                                        self.lookahead, self.env.buffer_len)
-        else:
-            frames, _ = loop.gated_buffer(gen, cfg, qpos, self._qadr, lib, frame, last, keys, self.lookahead,
-                                          self.env.buffer_len, *self.gate)
+        frames, _ = loop.planned_buffer(gen, cfg, qpos, self._qadr, lib, frame, last,
+                                        loop.episode_keys(cfg, batch.seed, t), self.lookahead,
+                                        self.env.buffer_len, self.gate)
         return self.env.set_reference_buffer(state, frames)
 
     def _chunk_fn(self, params, tparams, gen, batch: Batch, state, t0):

@@ -22,8 +22,9 @@
 #   GEN_LIMIT  seconds for gen-bg (runs beside the tracker on the same GPU, with its own memory share)
 #   FID_ARGS   arguments of `eval.plan_fidelity` for the fidelity stage
 #   MJX_CKPTS / MJX_ROWS  the checkpoints folder and its rows (';'-separated) of the mjx-push stage (default:
-#              checkpoints, "iFSQ;Heracles gated;Heracles"); MJX_LIMIT caps its seconds, MJX_ENVS its batch, MJX_IMPL its impl; mjx-push-bg runs it in the
-#              background beside later stages with MJX_MEM of the GPU memory (default 0.25)
+#              checkpoints, "iFSQ;Heracles gated;Heracles"); MJX_LIMIT caps its seconds, MJX_ENVS its batch,
+#              MJX_IMPL its impl; mjx-push-bg runs it in the background beside later stages with MJX_MEM of the
+#              GPU memory (default 0.25)
 #   FID        0: gen-bg runs skip their fidelity tables
 #   BASELINES  the baseline stage's policies (Tab. 4: mlp transformer vqvae ifsq_bm ifsq_h), trained from scratch
 #              side by side into $HJ/tracker_<name> for BASE_ITERS iterations (default 643 = 253 M steps) or the

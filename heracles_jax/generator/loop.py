@@ -123,6 +123,18 @@ def gated_buffer(gen: tuple[Any, Any], cfg: GeneratorConfig, qpos: jax.Array, qp
     return jax.lax.cond(jnp.any(off), planned, lambda _: library, None), off
 
 
+def planned_buffer(gen: tuple[Any, Any], cfg: GeneratorConfig, qpos: jax.Array, qpos_adr: jax.Array,
+                   lib: mlib.MotionLibrary, frame: jax.Array, last: jax.Array, keys: jax.Array, lookahead: int,
+                   length: int, gate: tuple[float, float] | None = None) -> tuple[dict[str, jax.Array], jax.Array]:
+    """(buffer, planned) of a replan step: `gated_buffer` with gate = (height m, tilt rad), else
+    `replan_buffer` for every env (planned all True). The one dispatch of the MJX evaluator and the
+    fine-tuning env."""
+    if gate is not None:
+        return gated_buffer(gen, cfg, qpos, qpos_adr, lib, frame, last, keys, lookahead, length, *gate)
+    plan = replan_buffer(gen, cfg, robot_state(qpos, qpos_adr), lib, frame, last, keys, lookahead, length)
+    return plan, jnp.ones(qpos.shape[0], bool)
+
+
 def sampler_overrides(text: str) -> dict[str, Any]:
     """`t_start=0.3,noise_scale=0,fixed_noise=1` -> {name: value} of SamplerConfig fields (typed like the
     field: bools accept 1/0/true/false/yes/no/on/off). Raises ValueError on an unknown key or bad value."""
