@@ -54,8 +54,9 @@ def test_shapes_and_sizes(setup):
 
 def test_reset_equals_tracking_env_reset(setup):
     b0, t0 = setup["b0"], setup["t0"]
-    np.testing.assert_array_equal(np.asarray(b0.obs["state"]), _flat(t0.obs, ACTOR_KEYS))
-    np.testing.assert_array_equal(np.asarray(b0.obs["privileged_state"]), _flat(t0.obs, ("privileged",)))
+    # two programs (the adapter's and ours): equal up to float32 rounding (tests/conftest.py's XLA flags)
+    np.testing.assert_allclose(np.asarray(b0.obs["state"]), _flat(t0.obs, ACTOR_KEYS), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(b0.obs["privileged_state"]), _flat(t0.obs, ("privileged",)), atol=1e-6)
     np.testing.assert_array_equal(np.asarray(b0.pipeline_state.data.qpos), np.asarray(t0.data.qpos))
 
 
@@ -64,10 +65,12 @@ def test_one_step_equals_tracking_env_step(setup):
     t1 = jax.jit(env.step)(setup["t0"], setup["actions"][0], uniform_bin_probs(lib), params)
     b1 = setup["states"][1]
     assert not np.any(np.asarray(t1.done))  # no reset in either: the same step compared
-    np.testing.assert_allclose(np.asarray(b1.reward), np.asarray(t1.reward), atol=1e-6)
-    np.testing.assert_allclose(np.asarray(b1.obs["state"]), _flat(t1.obs, ACTOR_KEYS), atol=1e-6)
-    np.testing.assert_allclose(np.asarray(b1.obs["privileged_state"]), _flat(t1.obs, ("privileged",)), atol=1e-6)
-    np.testing.assert_allclose(np.asarray(b1.pipeline_state.data.qpos), np.asarray(t1.data.qpos), atol=1e-6)
+    # float32 rounding through 4 physics steps of two programs: qpos ~3e-5, so velocities (qpos / 5 ms) ~1e-2;
+    # a wrong action or model moves them by order 1
+    np.testing.assert_allclose(np.asarray(b1.reward), np.asarray(t1.reward), atol=3e-5)
+    np.testing.assert_allclose(np.asarray(b1.obs["state"]), _flat(t1.obs, ACTOR_KEYS), atol=2e-2)
+    np.testing.assert_allclose(np.asarray(b1.obs["privileged_state"]), _flat(t1.obs, ("privileged",)), atol=2e-2)
+    np.testing.assert_allclose(np.asarray(b1.pipeline_state.data.qpos), np.asarray(t1.data.qpos), atol=1e-4)
     np.testing.assert_allclose(np.asarray(b1.metrics["score_per_step"]), np.asarray(t1.metrics["score"]), atol=1e-6)
 
 
@@ -139,5 +142,5 @@ def test_brax_domain_randomization_wrapper_randomizes_the_adapters_model(setup):
     assert benv.sys is benv.tracking_env.mx  # the wrapper put the nominal model back
     q, q_ref = np.asarray(out.pipeline_state.data.qpos), np.asarray(b1.pipeline_state.data.qpos)
     nominal = np.asarray(scales) == 1.0
-    np.testing.assert_allclose(q[nominal], q_ref[nominal], atol=1e-6)
-    assert np.abs(q[~nominal] - q_ref[~nominal]).max(axis=1).min() > 1e-4
+    np.testing.assert_allclose(q[nominal], q_ref[nominal], atol=1e-4)  # float32 rounding of two programs
+    assert np.abs(q[~nominal] - q_ref[~nominal]).max(axis=1).min() > 1e-3

@@ -75,17 +75,20 @@ def test_slots():
 def test_library_envs_equal_the_library_env(rollouts):
     """Fraction 0's promise: same keys -> same observations, rewards, dones; and physics, rewards and dones
     of the generator-fed envs too (the window does not change the physics, rewards compare with the library)."""
+    # Two programs, equal up to float32 rounding through contact-rich physics (measured over the 9 steps:
+    # qpos 3e-5, so velocity observations, qpos / 5 ms, 2e-3 and rewards 1e-4); a wrong window, action or
+    # reset moves them by order 1e-1 or more.
     dones = 0
     for a, b in zip(rollouts["lib_states"], rollouts["mix_states"]):
         for k in a.obs:
-            np.testing.assert_allclose(b.obs[k][G:], a.obs[k][G:], atol=1e-5, err_msg=k)
+            np.testing.assert_allclose(b.obs[k][G:], a.obs[k][G:], atol=1e-2, err_msg=k)
             if k != "ref_window":
-                np.testing.assert_allclose(b.obs[k], a.obs[k], atol=1e-5, err_msg=k)
-        np.testing.assert_allclose(b.reward, a.reward, atol=1e-5)
+                np.testing.assert_allclose(b.obs[k], a.obs[k], atol=1e-2, err_msg=k)
+        np.testing.assert_allclose(b.reward, a.reward, atol=1e-3)
         np.testing.assert_array_equal(b.done, a.done)
-        np.testing.assert_allclose(b.data.qpos, a.data.qpos, atol=1e-5)
+        np.testing.assert_allclose(b.data.qpos, a.data.qpos, atol=1e-4)
         for k in a.metrics:
-            np.testing.assert_allclose(b.metrics[k], a.metrics[k], atol=1e-5, err_msg=k)
+            np.testing.assert_allclose(b.metrics[k], a.metrics[k], atol=1e-3, err_msg=k)
         dones += int(a.done.sum())
     assert dones >= 2 * N  # the comparison crosses auto-resets
 
