@@ -11,7 +11,10 @@ def _limit_xla_cpu_pool() -> None:
     nothing runs the pieces and the program hangs idle (seen on this 2-core machine with the PPO iteration:
     both pool threads parked in ParallelBatchMap). A pool of one runs the pieces inline and cannot deadlock.
     The pool is sized from the CPU affinity when the client is created, so we narrow the affinity to one
-    core for that moment and restore it. Skipped on GPU machines and when HERACLES_XLA_CPU_POOL=0.
+    core for that moment and restore it, for every thread of the process: the threads XLA starts meanwhile
+    inherit the narrow mask, and left so, two JAX processes whose cores coincide would share one core
+    (seen: two generator trainings at 50 % each on a 2-core machine). Skipped on GPU machines and when
+    HERACLES_XLA_CPU_POOL=0.
     """
     if _os.environ.get("HERACLES_XLA_CPU_POOL", "1") == "0" or _os.path.exists("/dev/nvidiactl"):
         return
@@ -32,7 +35,20 @@ def _limit_xla_cpu_pool() -> None:
 
         jax.devices()
     finally:
-        _os.sched_setaffinity(0, mask)
+        _restore_affinity(mask)
+
+
+def _restore_affinity(mask: set[int]) -> None:
+    """`mask` for every thread of this process (Linux thread ids are valid sched_setaffinity targets)."""
+    try:
+        tids = [int(t) for t in _os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    for tid in tids:
+        try:
+            _os.sched_setaffinity(tid, mask)
+        except OSError:  # a thread that ended meanwhile
+            pass
 
 
 _limit_xla_cpu_pool()
