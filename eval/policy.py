@@ -202,8 +202,8 @@ class Generator:
 
 
 def load_generator(path: str | pathlib.Path, sampler_overrides: dict[str, Any] | None = None) -> Generator:
-    """Load `generator.msgpack` (file or run folder) and apply sampler overrides (ablations); an `onnx:`
-    path gives an `eval.onnx_policy.OnnxGenerator` (same interface, sampler fixed in the graph)."""
+    """Load `generator.msgpack` (file or run folder; a `train.generator_variant --link` folder: its source
+    with its settings) and apply sampler overrides (ablations); an `onnx:` path gives an `eval.onnx_policy.OnnxGenerator` (same interface, sampler fixed in the graph)."""
     if is_onnx(path):
         from eval.onnx_policy import OnnxGenerator
 
@@ -212,9 +212,12 @@ def load_generator(path: str | pathlib.Path, sampler_overrides: dict[str, Any] |
                              "generator")
         return OnnxGenerator(generator_file(path))  # type: ignore[return-value]
     from heracles_jax.generator import io, loop
+    from train.generator_variant import linked_source
 
-    params, stats, cfg = io.load_generator(path)
-    cfg = loop.with_sampler(cfg, sampler_overrides or {})
+    link = linked_source(path) if pathlib.Path(path).is_dir() else None  # a --link variant folder
+    over = {**link[1], **(sampler_overrides or {})} if link else sampler_overrides or {}
+    params, stats, cfg = io.load_generator(link[0] if link else path)
+    cfg = loop.with_sampler(cfg, over)
     return Generator(path=str(path), params=params, stats=stats, cfg=cfg)
 
 

@@ -14,7 +14,8 @@ Methods (see eval.policy): NAME=TRACKER[+GENERATOR][@key=value,...]; either part
 tracker_<policy>/policy.msgpack ("MLP", "Transformer", "VQ-VAE", "iFSQ BM", "iFSQ +H"),
 generator/generator.msgpack ("Heracles" = tracker + generator; "Heracles gated" = the same with our gate,
 generator only off the reference: `GATE`) and every generator_<tag>/generator.msgpack ("Heracles <tag>", e.g.
-ablations). Without any, smoke checkpoints are trained first into runs/smoke_tracker
+ablations; a folder with only the variant.json of `train.generator_variant --link` is its source with those
+sampler settings). Without any, smoke checkpoints are trained first into runs/smoke_tracker
 and runs/smoke_generator (reused when present) and the run says so. A --method whose checkpoint folder does
 not exist is skipped with a note.
 
@@ -43,6 +44,7 @@ from eval.policy import ONNX_PREFIX, MethodSpec, generator_file, is_onnx, parse_
 from eval.rollout import RolloutConfig  # noqa: E402
 from eval.sets import PushConfig, add_protocol_args, build_sets, stable_seed  # noqa: E402
 from heracles_jax import cli  # noqa: E402
+from train import generator_variant  # noqa: E402
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 SMOKE_TRACKER_ITERATIONS = 10
@@ -86,8 +88,15 @@ def default_methods(ckpt_dir: str | pathlib.Path) -> list[MethodSpec]:
     if gen.is_file():
         out.append(MethodSpec("Heracles", str(trk), str(gen)))
         out.append(MethodSpec("Heracles gated", str(trk), str(gen), GATE))
-    for g in sorted(d.glob("generator_*/generator.msgpack")):
-        out.append(MethodSpec(f"Heracles {g.parent.name.removeprefix('generator_')}", str(trk), str(g)))
+    for g in sorted(p for p in d.glob("generator_*") if p.is_dir()):
+        name = f"Heracles {g.name.removeprefix('generator_')}"
+        if (g / "generator.msgpack").is_file():
+            out.append(MethodSpec(name, str(trk), str(g / "generator.msgpack")))
+            continue
+        with cli.bad_input(ValueError):
+            link = generator_variant.linked_source(g)  # variant.json alone: the source with its sampler settings
+        if link is not None:
+            out.append(MethodSpec(name, str(trk), str(link[0]), tuple(link[1].items())))
     return out
 
 

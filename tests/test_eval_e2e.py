@@ -49,6 +49,32 @@ def test_default_methods(ckpts, tmp_path):
     assert sim2sim.default_methods(tmp_path) == []
 
 
+def test_linked_variant_rows(ckpts, tmp_path):
+    """`train.generator_variant --link`: a generator_<tag>/ folder holding only variant.json is a row of its
+    source with the sampler settings (no second copy of the weights); a broken link is an error naming it."""
+    from train import generator_variant
+
+    d = tmp_path / "ck"
+    d.mkdir()
+    for name in ("tracker", "generator"):
+        (d / name).symlink_to(ckpts / name, target_is_directory=True)
+    vj = generator_variant.write_variant(d / "generator", {"warm_start": False}, d / "generator_nowarm", link=True)
+    assert sorted(p.name for p in vj.parent.iterdir()) == ["variant.json"]
+    ms = sim2sim.default_methods(d)
+    assert [m.name for m in ms] == ["iFSQ", "Heracles", "Heracles gated", "Heracles nowarm"]
+    assert ms[3].generator == ms[1].generator and ms[3].sampler_overrides() == {"warm_start": False}
+    g = policy.load_generator(vj.parent, {"t_start": 0.5})  # the folder itself loads too (fidelity rows)
+    assert g.cfg.sampler.warm_start is False and g.cfg.sampler.t_start == 0.5
+    (d / "generator_bad").mkdir()
+    (d / "generator_bad" / "variant.json").write_text('{"source": "../nowhere/generator.msgpack", '
+                                                      '"sampler": {}, "link": true}')
+    with pytest.raises(SystemExit, match="generator_bad/variant.json: its source .*nowhere"):
+        sim2sim.default_methods(d)
+    (d / "generator_bad" / "variant.json").write_text('{"source": "../generator", "sampler": {}}')
+    with pytest.raises(SystemExit, match="no generator.msgpack beside it"):
+        sim2sim.default_methods(d)
+
+
 def test_rows(ckpts):
     """--rows picks default rows by name, in the given order; an unknown row or --rows with --method is an
     error naming the problem."""

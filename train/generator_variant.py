@@ -7,27 +7,60 @@ the control generator sampled from pure noise at t = 1. A folder `checkpoints/ge
     python -m train.generator_variant runs/gen_base --set warm_start=0 --out checkpoints/generator_nowarm
 
 The weights and normalization stats are copied unchanged; only the config's sampler differs, and
-`variant.json` beside the file records the source and the settings.
+`variant.json` beside the file records the source and the settings. With `--link` the folder holds only
+`variant.json`, its source a path relative to the folder (no second copy of the weights; eval.sim2sim's
+checkpoint discovery applies the settings when it loads the source):
+
+    python -m train.generator_variant checkpoints/generator --set warm_start=0 --link --out checkpoints/generator_nowarm
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 
 from heracles_jax.generator import io, loop
 
+VARIANT = "variant.json"
 
-def write_variant(src: str | pathlib.Path, overrides: dict, out: str | pathlib.Path) -> pathlib.Path:
-    """`src`'s generator with `overrides` (SamplerConfig fields) applied, written into `out`; its path."""
+
+def write_variant(src: str | pathlib.Path, overrides: dict, out: str | pathlib.Path,
+                  link: bool = False) -> pathlib.Path:
+    """`src`'s generator with `overrides` (SamplerConfig fields) applied, written into `out`; its path (with
+    `link`: only `out`/variant.json, naming the source relative to `out`; that file's path)."""
     params, stats, cfg = io.load_generator(src)
-    cfg = loop.with_sampler(cfg, overrides)
+    cfg = loop.with_sampler(cfg, overrides)  # refuses unknown settings, also for a link
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if link:
+        source = pathlib.Path(src) / io.FILE_NAME if pathlib.Path(src).is_dir() else pathlib.Path(src)
+        rel = os.path.relpath(os.path.abspath(source), os.path.abspath(out))  # symlinks kept as named
+        (out / io.FILE_NAME).unlink(missing_ok=True)  # a stale copy would shadow the link
+        (out / VARIANT).write_text(json.dumps({"source": rel, "sampler": overrides, "link": True}, indent=2) + "\n")
+        return out / VARIANT
     path = io.save_generator(out / io.FILE_NAME, params, stats, cfg)
-    (out / "variant.json").write_text(json.dumps({"source": str(src), "sampler": overrides}, indent=2) + "\n")
+    (out / VARIANT).write_text(json.dumps({"source": str(src), "sampler": overrides}, indent=2) + "\n")
     return path
+
+
+def linked_source(folder: str | pathlib.Path) -> tuple[pathlib.Path, dict] | None:
+    """(source generator.msgpack, sampler settings) of a `--link` variant folder; None for any other folder.
+    A link whose source is missing is an error naming both files."""
+    vj = pathlib.Path(folder) / VARIANT
+    if (pathlib.Path(folder) / io.FILE_NAME).is_file() or not vj.is_file():
+        return None
+    try:
+        spec = json.loads(vj.read_text())
+        src, sampler = pathlib.Path(os.path.normpath(vj.parent / spec["source"])), dict(spec["sampler"])
+    except (ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{vj}: not a generator variant ({e})") from None
+    if not spec.get("link"):
+        raise ValueError(f"{vj}: no {io.FILE_NAME} beside it, and it is not a --link variant")
+    if not src.is_file():
+        raise ValueError(f"{vj}: its source {src} is not a generator file")
+    return src, sampler
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -35,12 +68,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("src", help="a generator run folder or generator.msgpack")
     p.add_argument("--set", required=True, metavar="K=V,...", help="sampler settings, e.g. warm_start=0")
     p.add_argument("--out", required=True, help="the folder to write generator.msgpack into")
+    p.add_argument("--link", action="store_true", help="write only variant.json, pointing at the source")
     a = p.parse_args(argv)
     try:
         overrides = loop.sampler_overrides(a.set)
         if not overrides:
             p.error("--set names no sampler setting")
-        path = write_variant(a.src, overrides, a.out)
+        path = write_variant(a.src, overrides, a.out, link=a.link)
     except (ValueError, FileNotFoundError) as e:
         raise SystemExit(f"generator_variant: {e}") from None
     print(f"wrote {path} ({', '.join(f'{k}={v}' for k, v in overrides.items())})")
