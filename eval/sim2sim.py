@@ -314,7 +314,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     sets = build_sets(lib, meta, names, args.max_seconds, args.hold_seconds, args.max_clips)
     corpus = ", ".join(args.motions) if args.motions else "synthetic default corpus"
     log(f"methods ({source}): " + "; ".join(
-        f"{m.name} = {m.tracker}" + (f" + {m.generator}" if m.generator else "") for m in methods))
+        f"{m.name} = {m.tracker}" + (f" + {m.generator}" if m.generator else "")
+        + (" @" + ",".join(f"{k}={v}" for k, v in m.options) if m.options else "") for m in methods))
     log(f"motions: {corpus}; sets: " + ", ".join(f"{k} ({len(v)} clips, {sum(c.seconds for c in v):.0f} s)"
                                                  for k, v in sets.items()))
     out = pathlib.Path(args.out)
