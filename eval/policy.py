@@ -133,7 +133,14 @@ def tracker_file(path: str | pathlib.Path) -> pathlib.Path:
 
 
 def generator_file(path: str | pathlib.Path) -> pathlib.Path:
-    """A generator.msgpack path from a file or a run folder (`onnx:`: as `tracker_file`)."""
+    """A generator.msgpack path from a file or a run folder (a `--link` variant folder: its source;
+    `onnx:`: as `tracker_file`)."""
+    if not is_onnx(path):
+        from heracles_jax.generator import io
+
+        link = io.linked_source(path)
+        if link is not None:
+            return link[0]
     return _artifact(path, "generator.msgpack")
 
 
@@ -202,8 +209,9 @@ class Generator:
 
 
 def load_generator(path: str | pathlib.Path, sampler_overrides: dict[str, Any] | None = None) -> Generator:
-    """Load `generator.msgpack` (file or run folder; a `train.generator_variant --link` folder: its source
-    with its settings) and apply sampler overrides (ablations); an `onnx:` path gives an `eval.onnx_policy.OnnxGenerator` (same interface, sampler fixed in the graph)."""
+    """Load `generator.msgpack` (file, run folder or `train.generator_variant --link` folder) and apply
+    sampler overrides (ablations); an `onnx:` path gives an `eval.onnx_policy.OnnxGenerator` (same
+    interface, sampler fixed in the graph)."""
     if is_onnx(path):
         from eval.onnx_policy import OnnxGenerator
 
@@ -212,12 +220,9 @@ def load_generator(path: str | pathlib.Path, sampler_overrides: dict[str, Any] |
                              "generator")
         return OnnxGenerator(generator_file(path))  # type: ignore[return-value]
     from heracles_jax.generator import io, loop
-    from train.generator_variant import linked_source
 
-    link = linked_source(path) if pathlib.Path(path).is_dir() else None  # a --link variant folder
-    over = {**link[1], **(sampler_overrides or {})} if link else sampler_overrides or {}
-    params, stats, cfg = io.load_generator(link[0] if link else path)
-    cfg = loop.with_sampler(cfg, over)
+    params, stats, cfg = io.load_generator(path)  # a --link variant folder: its settings already in cfg
+    cfg = loop.with_sampler(cfg, sampler_overrides or {})
     return Generator(path=str(path), params=params, stats=stats, cfg=cfg)
 
 

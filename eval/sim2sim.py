@@ -44,7 +44,7 @@ from eval.policy import ONNX_PREFIX, MethodSpec, generator_file, is_onnx, parse_
 from eval.rollout import RolloutConfig  # noqa: E402
 from eval.sets import PushConfig, add_protocol_args, build_sets, stable_seed  # noqa: E402
 from heracles_jax import cli  # noqa: E402
-from train import generator_variant  # noqa: E402
+from heracles_jax.generator import io as generator_io  # noqa: E402
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 SMOKE_TRACKER_ITERATIONS = 10
@@ -94,7 +94,7 @@ def default_methods(ckpt_dir: str | pathlib.Path) -> list[MethodSpec]:
             out.append(MethodSpec(name, str(trk), str(g / "generator.msgpack")))
             continue
         with cli.bad_input(ValueError):
-            link = generator_variant.linked_source(g)  # variant.json alone: the source with its sampler settings
+            link = generator_io.linked_source(g)  # variant.json alone: the source with its sampler settings
         if link is not None:
             out.append(MethodSpec(name, str(trk), str(link[0]), tuple(link[1].items())))
     return out

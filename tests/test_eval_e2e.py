@@ -65,6 +65,10 @@ def test_linked_variant_rows(ckpts, tmp_path):
     assert ms[3].generator == ms[1].generator and ms[3].sampler_overrides() == {"warm_start": False}
     g = policy.load_generator(vj.parent, {"t_start": 0.5})  # the folder itself loads too (fidelity rows)
     assert g.cfg.sampler.warm_start is False and g.cfg.sampler.t_start == 0.5
+    assert str(policy.generator_file(vj.parent)) == ms[1].generator  # --method X=TRACKER+generator_nowarm
+    chain = generator_variant.write_variant(vj.parent, {"t_start": 0.5}, d / "chain", link=True)
+    assert json.loads(chain.read_text())["source"] == "../generator/generator.msgpack"
+    assert policy.load_generator(chain.parent).cfg.sampler == g.cfg.sampler  # both settings, one hop
     (d / "generator_bad").mkdir()
     (d / "generator_bad" / "variant.json").write_text('{"source": "../nowhere/generator.msgpack", '
                                                       '"sampler": {}, "link": true}')

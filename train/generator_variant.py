@@ -8,8 +8,8 @@ the control generator sampled from pure noise at t = 1. A folder `checkpoints/ge
 
 The weights and normalization stats are copied unchanged; only the config's sampler differs, and
 `variant.json` beside the file records the source and the settings. With `--link` the folder holds only
-`variant.json`, its source a path relative to the folder (no second copy of the weights; eval.sim2sim's
-checkpoint discovery applies the settings when it loads the source):
+`variant.json`, its source a path relative to the folder (no second copy of the weights;
+`heracles_jax.generator.io.load_generator` applies the settings when it loads the folder):
 
     python -m train.generator_variant checkpoints/generator --set warm_start=0 --link --out checkpoints/generator_nowarm
 """
@@ -23,8 +23,6 @@ import pathlib
 
 from heracles_jax.generator import io, loop
 
-VARIANT = "variant.json"
-
 
 def write_variant(src: str | pathlib.Path, overrides: dict, out: str | pathlib.Path,
                   link: bool = False) -> pathlib.Path:
@@ -35,32 +33,17 @@ def write_variant(src: str | pathlib.Path, overrides: dict, out: str | pathlib.P
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if link:
-        source = pathlib.Path(src) / io.FILE_NAME if pathlib.Path(src).is_dir() else pathlib.Path(src)
+        chained = io.linked_source(src)  # a link of a link points at the weights, with both settings
+        source, overrides = (chained[0], {**chained[1], **overrides}) if chained else (
+            pathlib.Path(src) / io.FILE_NAME if pathlib.Path(src).is_dir() else pathlib.Path(src), overrides)
         rel = os.path.relpath(os.path.abspath(source), os.path.abspath(out))  # symlinks kept as named
         (out / io.FILE_NAME).unlink(missing_ok=True)  # a stale copy would shadow the link
-        (out / VARIANT).write_text(json.dumps({"source": rel, "sampler": overrides, "link": True}, indent=2) + "\n")
-        return out / VARIANT
+        spec = {"source": rel, "sampler": overrides, "link": True}
+        (out / io.VARIANT).write_text(json.dumps(spec, indent=2) + "\n")
+        return out / io.VARIANT
     path = io.save_generator(out / io.FILE_NAME, params, stats, cfg)
-    (out / VARIANT).write_text(json.dumps({"source": str(src), "sampler": overrides}, indent=2) + "\n")
+    (out / io.VARIANT).write_text(json.dumps({"source": str(src), "sampler": overrides}, indent=2) + "\n")
     return path
-
-
-def linked_source(folder: str | pathlib.Path) -> tuple[pathlib.Path, dict] | None:
-    """(source generator.msgpack, sampler settings) of a `--link` variant folder; None for any other folder.
-    A link whose source is missing is an error naming both files."""
-    vj = pathlib.Path(folder) / VARIANT
-    if (pathlib.Path(folder) / io.FILE_NAME).is_file() or not vj.is_file():
-        return None
-    try:
-        spec = json.loads(vj.read_text())
-        src, sampler = pathlib.Path(os.path.normpath(vj.parent / spec["source"])), dict(spec["sampler"])
-    except (ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"{vj}: not a generator variant ({e})") from None
-    if not spec.get("link"):
-        raise ValueError(f"{vj}: no {io.FILE_NAME} beside it, and it is not a --link variant")
-    if not src.is_file():
-        raise ValueError(f"{vj}: its source {src} is not a generator file")
-    return src, sampler
 
 
 def main(argv: list[str] | None = None) -> None:
