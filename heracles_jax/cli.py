@@ -13,6 +13,8 @@ else (a bug) keeps its traceback.
 from __future__ import annotations
 
 import contextlib
+import os
+import pathlib
 from collections.abc import Callable, Iterator, Sequence
 from typing import NoReturn
 
@@ -28,6 +30,17 @@ class BadInputError(ValueError):
 BAD_INPUT: tuple[type[BaseException], ...] = (BadInputError, MotionFormatError, FileNotFoundError,
                                               NotADirectoryError, IsADirectoryError, PermissionError,
                                               WarpUnavailableError)
+
+
+def portable_path(path: str | os.PathLike) -> str:
+    """A path to record in a run's config: relative to the working directory when it lies below it (the
+    checkout root, from where the project's commands run, so the file stays valid on another machine),
+    absolute otherwise."""
+    full = pathlib.Path(os.path.abspath(path))  # '..' folded, symlinks kept (a linked data folder stays put)
+    try:
+        return str(full.relative_to(os.path.abspath(os.getcwd())))
+    except ValueError:
+        return str(full)
 
 
 def fail(message: object) -> NoReturn:

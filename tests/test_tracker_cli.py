@@ -232,3 +232,16 @@ def test_continue_takes_the_same_corpus_at_another_path(tmp_path, monkeypatch):
         tracker.train(b.cfg, tmp_path / "next2", quiet=True, continue_from=b.continue_from)
     with pytest.raises(SystemExit):  # --resume is exact: its motions stay
         tracker.parse(["--resume", str(src), "--motions", str(moved)])
+
+
+def test_recorded_paths_are_relative_below_the_working_directory(tmp_path, monkeypatch):
+    # a run's config names its corpus and generator as paths; below the working directory (the checkout root)
+    # they are recorded relative, so a committed learner state continues on another machine, elsewhere absolute
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "gen").mkdir()
+    a = tracker.parse(["--motions", "data_cache/train.npz", "--generator", "./gen", "--out", "runs/x"])
+    assert a.cfg.motions == ("data_cache/train.npz",)
+    assert a.cfg.generator.path == "gen"
+    outside = tmp_path.parent / "corpus.npz"
+    b = tracker.parse(["--motions", "../corpus.npz", "--out", "runs/y"])
+    assert b.cfg.motions == (str(outside),)

@@ -235,7 +235,7 @@ def bench_config(a: argparse.Namespace, device: str) -> tracker.TrackerConfig:
     preset = a.preset or ("smoke" if device == "cpu" else "gpu")
     cfg = tracker.TrackerConfig.preset_config(preset, "ifsq")
     return dataclasses.replace(
-        cfg, seed=a.seed, motions=tuple(str(pathlib.Path(m).absolute()) for m in a.motions),
+        cfg, seed=a.seed, motions=tuple(cli.portable_path(m) for m in a.motions),
         ppo=dataclasses.replace(cfg.ppo, num_envs=a.envs), env=dataclasses.replace(cfg.env, impl=a.impl))
 
 

@@ -314,7 +314,7 @@ def parse(argv: list[str] | None = None) -> Args:
         if a.dtype:
             cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, dtype=a.dtype))
     if a.motions:  # a new run's corpus, or --continue's at another path (checked clip for clip when it loads)
-        cfg = dataclasses.replace(cfg, motions=tuple(str(pathlib.Path(m).absolute()) for m in a.motions))
+        cfg = dataclasses.replace(cfg, motions=tuple(cli.portable_path(m) for m in a.motions))
     if a.checkpoint_every:
         cfg = dataclasses.replace(cfg, checkpoint_every=a.checkpoint_every)
     cfg = _with_generator_args(p, a, cfg)
@@ -337,7 +337,7 @@ def _with_generator_args(p: argparse.ArgumentParser, a: argparse.Namespace, cfg:
         p.error(f"--resume takes its config from {a.resume}/config.json; "
                 f"{', '.join('--' + f.replace('_', '-') for f in given)} cannot change it (use --continue)")
     g = cfg.generator
-    path = str(pathlib.Path(a.generator).absolute()) if a.generator else g.path
+    path = cli.portable_path(a.generator) if a.generator else g.path
     if not path:
         p.error("--generator-fraction / --generator-sampler / --generator-gate need --generator DIR")
     try:
