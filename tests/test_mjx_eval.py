@@ -186,3 +186,21 @@ def test_env_config_and_impl_route(tracker):
 def test_cli_bad_input():
     with pytest.raises(SystemExit):
         mjx_eval.main(["--envs", "0", "--method", f"m={TRACKER}", "--quiet"])
+
+
+def test_gated_row_builds_a_gated_batch_runner(tracker):
+    # the "Heracles gated" row of a checkpoints folder reaches BatchRunner as its (height, tilt) gate, which
+    # its replan passes to loop.planned_buffer (tested with the gate in tests/test_eval_heracles.py); the
+    # always-on row has none; one threshold alone leaves the other at inf (never trips). Construction only:
+    # nothing is compiled here.
+    from eval import policy, sim2sim
+
+    rows = {m.name: m for m in sim2sim.default_methods(ROOT / "checkpoints")}
+    trackers = {str(policy.tracker_file(rows["Heracles"].tracker).resolve()): tracker}
+    small = dataclasses.replace(CFG, num_envs=4)
+    gated = mjx_eval._runner(rows["Heracles gated"], small, trackers)
+    assert gated.generator is not None and gated.gate == tuple(v for _, v in sim2sim.GATE) == (0.1, 0.3)
+    assert mjx_eval._runner(rows["Heracles"], small, trackers).gate is None
+    tilt = dataclasses.replace(rows["Heracles"], options=(("gate_tilt", 0.2),))
+    assert mjx_eval._runner(tilt, small, trackers).gate == (float("inf"), 0.2)
+    assert len(trackers) == 1  # the tracker is loaded once and shared by the rows
