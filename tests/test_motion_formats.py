@@ -13,7 +13,9 @@ from heracles_jax import robot
 from heracles_jax import rotations as rot
 from heracles_jax.motion import formats
 from heracles_jax.motion.build import BuildConfig, load_clips
-from heracles_jax.motion.formats import JOINT_NAMES_23DOF, category_from_name, read_motion
+from heracles_jax.motion.formats import read_motion
+from heracles_jax.motion.pickles import JOINT_NAMES_23DOF
+from heracles_jax.motion.raw import category_from_name
 from heracles_jax.motion.validate import JointLimits, MotionFormatError, validate_motion
 
 T = 12

@@ -6,8 +6,8 @@ import pytest
 
 from heracles_jax import robot
 from heracles_jax import rotations as rot
-from heracles_jax.motion import process
-from heracles_jax.motion.formats import RawMotion
+from heracles_jax.motion import kinematics, process
+from heracles_jax.motion.raw import RawMotion
 from heracles_jax.motion.validate import JointLimits, MotionFormatError
 
 AXIS = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
@@ -116,7 +116,7 @@ def _same_rotation(a, b, atol):
 def test_mjx_fk_matches_mujoco(model, spec, random_qpos):
     ids = spec.tracked_body_ids
     ref_pos, ref_quat = _mujoco_fk(model, random_qpos, ids)
-    pos, quat = process.mjx_forward_kinematics(model, random_qpos, ids)
+    pos, quat = kinematics.mjx_forward_kinematics(model, random_qpos, ids)
     assert pos.dtype == np.float32 and pos.shape == (1100, 14, 3) and quat.shape == (1100, 14, 4)
     np.testing.assert_allclose(pos, ref_pos, atol=1e-5)
     _same_rotation(quat, ref_quat, 1e-5)
@@ -125,10 +125,10 @@ def test_mjx_fk_matches_mujoco(model, spec, random_qpos):
 def test_host_fk_matches_mujoco(model, spec, random_qpos):
     ids = np.arange(model.nbody)  # every body, not only the tracked ones
     ref_pos, ref_quat = _mujoco_fk(model, random_qpos, ids)
-    pos, quat = process.host_forward_kinematics(model, random_qpos, ids, chunk=64)
+    pos, quat = kinematics.host_forward_kinematics(model, random_qpos, ids, chunk=64)
     np.testing.assert_allclose(pos, ref_pos, atol=1e-5)
     _same_rotation(quat, ref_quat, 1e-5)
-    pos64, quat64 = process.host_forward_kinematics(model, random_qpos, ids, dtype=np.float64)
+    pos64, quat64 = kinematics.host_forward_kinematics(model, random_qpos, ids, dtype=np.float64)
     np.testing.assert_allclose(pos64, ref_pos, atol=1e-12)
     _same_rotation(quat64, ref_quat, 1e-12)
 
@@ -144,7 +144,7 @@ def test_host_fk_handles_joint_offsets_and_non_axis_hinges():
     q = rng.normal(size=(20, m.nq))
     ids = np.arange(m.nbody)
     ref_pos, ref_quat = _mujoco_fk(m, q, ids)
-    pos, quat = process.host_forward_kinematics(m, q, ids, dtype=np.float64)
+    pos, quat = kinematics.host_forward_kinematics(m, q, ids, dtype=np.float64)
     np.testing.assert_allclose(pos, ref_pos, atol=1e-12)
     _same_rotation(quat, ref_quat, 1e-12)
 

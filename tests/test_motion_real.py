@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from heracles_jax import robot
-from heracles_jax.motion import formats, process, views
+from heracles_jax.motion import formats, kinematics, pickles, process, views
 from heracles_jax.motion.build import load_clips
 
 pytestmark = pytest.mark.real_data
@@ -69,7 +69,7 @@ def test_npz_conventions_by_fk(shared_motions, model):
         )
         k = np.arange(0, raw.num_frames, 37)
         q = np.concatenate([raw.root_pos, raw.root_quat, raw.joint_pos], axis=1)[k]
-        pos, quat = process.host_forward_kinematics(model, q, dtype=np.float64)
+        pos, quat = kinematics.host_forward_kinematics(model, q, dtype=np.float64)
         for i, b in enumerate(robot.TRACKED_BODIES):
             err = np.abs(pos[:, i] - z["body_pos_w"][k, names.index(b)]).max()
             leg = "hip" in b or "knee" in b or "ankle" in b or b == "pelvis"
@@ -79,12 +79,12 @@ def test_npz_conventions_by_fk(shared_motions, model):
 
 def test_23dof_order_by_fk(shared_motions, model):
     """dance.pkl stores body positions in the root frame: the 23-DoF mapping must reproduce them."""
-    d = formats.load_pickle(shared_motions / "pkl_23dof" / "dance.pkl")
+    d = pickles.load_pickle(shared_motions / "pkl_23dof" / "dance.pkl")
     (raw,) = formats.read_motion(shared_motions / "pkl_23dof" / "dance.pkl")
     k = np.arange(0, raw.num_frames, 23)
     q = np.concatenate([raw.root_pos, raw.root_quat, raw.joint_pos], axis=1)[k]
     names = [robot.TRACKED_BODIES[i] for i in range(14)]
-    pos, _ = process.host_forward_kinematics(model, q, dtype=np.float64)
+    pos, _ = kinematics.host_forward_kinematics(model, q, dtype=np.float64)
     local = np.stack(
         [process.rotate_inv(raw.root_quat[k], pos[:, i] - raw.root_pos[k]) for i in range(14)], 1
     )

@@ -7,7 +7,7 @@ import pathlib
 from collections.abc import Sequence
 
 from heracles_jax.motion.build import BuildConfig, BuildReport, build_library, load_clips
-from heracles_jax.motion.formats import CATEGORIES, RawMotion, category_from_name, read_motion
+from heracles_jax.motion.formats import read_motion
 from heracles_jax.motion.library import (
     Clip,
     LibraryMeta,
@@ -24,6 +24,7 @@ from heracles_jax.motion.library import (
     save_library,
     uniform_bin_probs,
 )
+from heracles_jax.motion.raw import CATEGORIES, RawMotion, category_from_name
 from heracles_jax.motion.synthetic import default_library, synthetic_clips
 from heracles_jax.motion.validate import MotionFormatError
 from heracles_jax.motion.views import (

@@ -15,6 +15,7 @@ import mujoco
 from heracles_jax import robot
 from heracles_jax.motion import formats, process
 from heracles_jax.motion.library import Clip, LibraryMeta, MotionLibrary, library_from_clips
+from heracles_jax.motion.raw import category_from_name
 from heracles_jax.motion.validate import JointLimits, MotionFormatError, validate_motion
 
 
@@ -76,7 +77,7 @@ def load_clips(
             for raw in raws:
                 raw, warns = validate_motion(raw, limits)
                 qpos = process.resample(raw, cfg.fps, cfg.interp)
-                cat = raw.category or formats.category_from_name(raw.name)
+                cat = raw.category or category_from_name(raw.name)
                 new.append(Clip(raw.name, cat, str(path), qpos))
                 report.warnings.extend(warns)
         except MotionFormatError as e:

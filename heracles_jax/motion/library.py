@@ -19,7 +19,7 @@ Cache file (``.npz``): the control-rate qpos only, quantized and delta-coded per
 int arithmetic, so decoding is exact), byte-shuffled and zlib-compressed: root position int32 at
 `ROOT_POS_SCALE` (1e-5 m), root quaternion int16 at 1/32767, joints int16 at `JOINT_SCALE` (1e-4 rad; larger
 if a joint exceeds ±3.2767 rad). Quantization errors: ≤ 5e-6 m, ≤ 1.6e-5 per quaternion component,
-≤ 5e-5 rad. Loading decodes qpos and recomputes FK (`process.host_forward_kinematics`, numpy, no compile)
+≤ 5e-5 rad. Loading decodes qpos and recomputes FK (`kinematics.host_forward_kinematics`, numpy, no compile)
 and the velocities; the derived fields are not stored (they would not compress below the size budget).
 """
 
@@ -38,7 +38,7 @@ import numpy as np
 from flax import struct
 
 from heracles_jax import robot
-from heracles_jax.motion import formats, process
+from heracles_jax.motion import process, raw
 from heracles_jax.motion.validate import MotionFormatError
 
 FORMAT_VERSION = 1
@@ -170,9 +170,9 @@ def make_bins(clip_length: Sequence[int], bin_frames: int) -> tuple[np.ndarray, 
 
 
 def category_table(categories: Sequence[str]) -> tuple[str, ...]:
-    """Category names present, in `formats.CATEGORIES` order, then any others sorted."""
+    """Category names present, in `raw.CATEGORIES` order, then any others sorted."""
     present = set(categories)
-    known = [c for c in formats.CATEGORIES if c in present]
+    known = [c for c in raw.CATEGORIES if c in present]
     return tuple(known + sorted(present - set(known)))
 
 
@@ -341,7 +341,7 @@ def save_library(path: str | pathlib.Path, lib: MotionLibrary, meta: LibraryMeta
         joint_scale=jscale,
     )
     arrays = {
-        formats.CACHE_KEY: np.asarray(FORMAT_VERSION),
+        raw.CACHE_KEY: np.asarray(FORMAT_VERSION),
         "header": np.frombuffer(json.dumps(header).encode(), np.uint8),
         "root_pos": _encode(np.round(qpos[:, :3] / ROOT_POS_SCALE), np.int32),
         "root_quat": _encode(np.round(quat / QUAT_SCALE), np.int16),
@@ -359,7 +359,7 @@ def read_cache_qpos(path: str | pathlib.Path) -> tuple[np.ndarray, dict]:
     p = pathlib.Path(path)
     try:
         with np.load(p, allow_pickle=False) as z:
-            if formats.CACHE_KEY not in z.files:
+            if raw.CACHE_KEY not in z.files:
                 raise MotionFormatError(p, "not a heracles motion library cache")
             header = json.loads(z["header"].tobytes().decode())
             if header.get("version") != FORMAT_VERSION:

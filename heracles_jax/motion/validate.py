@@ -10,14 +10,11 @@ counted and clipped.
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from heracles_jax import robot
-
-if TYPE_CHECKING:
-    from heracles_jax.motion.formats import RawMotion
+from heracles_jax.motion.raw import RawMotion
 
 QUAT_NORM_TOL = 1e-2  # |‖q‖ − 1| above this is an error; below it q is normalized silently
 LIMIT_TOL = 1e-6  # joint values within this of a limit are not counted as violations
