@@ -218,7 +218,8 @@ class TrackingEnv:
             rcfg.undesired_contact * undesired,
         ])
         score = rewards.tracking_score(terms, rcfg)
-        reward = jnp.where(finite, jnp.sum(terms) + jnp.sum(reg), 0.0)
+        joint = rewards.joint_pos_term(rs.joint_pos, ref.joint_pos, rcfg) if rcfg.joint_pos else 0.0
+        reward = jnp.where(finite, jnp.sum(terms) + jnp.sum(reg) + joint, 0.0)
         # Terminations.
         gz = rot.projected_gravity(rs.root_quat)[2]
         gz_ref = rot.projected_gravity(ref.root_quat)[2]
@@ -235,6 +236,8 @@ class TrackingEnv:
                                   ref.root_pos, ref.root_quat, ref.root_linvel_b, ref.joint_pos)
         met = {f"reward/{n}": jnp.where(finite, t, 0.0) for n, t in zip(rewards.TERMS, terms)}
         met.update({"reward/action_rate": reg[0], "reward/joint_limit": reg[1], "reward/undesired_contact": reg[2]})
+        if rcfg.joint_pos:  # the optional term (rewards module docstring); logged only when on
+            met["reward/joint_pos"] = jnp.where(finite, joint, 0.0)
         met.update({
             "score": jnp.where(finite, score, 0.0), "terminated": fail.astype(jnp.float32),
             "truncated": trunc.astype(jnp.float32), "nonfinite": (~finite).astype(jnp.float32),
@@ -299,7 +302,7 @@ class TrackingEnv:
         names = [f"reward/{t}" for t in rewards.TERMS] + [
             "reward/action_rate", "reward/joint_limit", "reward/undesired_contact", "score", "terminated",
             "truncated", "nonfinite", "pushes", "body_contacts", "contact_pool_use",
-        ] + [f"track/{k}" for k in metrics.ERROR_KEYS]
+        ] + [f"track/{k}" for k in metrics.ERROR_KEYS] + (["reward/joint_pos"] if self.cfg.reward.joint_pos else [])
         return {k: jnp.zeros(n) for k in names}
 
     def step(self, state: State, action: jax.Array, bin_probs: jax.Array, params: EnvParams,

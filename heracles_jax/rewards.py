@@ -4,6 +4,11 @@ regularizers. Pure single-env functions over `BodyState`s; the env vmaps them.
 Body terms follow BeyondMimic: reference bodies are re-anchored at the robot's root (xy position and
 heading of the robot, the reference's root height), so relative body position/orientation measure pose
 errors independent of drift; errors are averaged over the 14 tracked bodies.
+
+One optional term outside Tab. 1a (`RewardConfig.joint_pos`, weight 0 = off = the paper's reward): a
+joint-position term w·exp(−‖q − q_ref‖²/σ²) on the 29-D joint error, for the recipe experiment of issue #13
+item 4 (limbs tracked loosely while CR rises). It adds to the reward, not to the tracking score s_t, so the
+adaptive sampler's difficulty means the same with and without it.
 """
 
 from __future__ import annotations
@@ -31,6 +36,16 @@ class RewardConfig:
     action_rate: float = -0.1
     joint_limit: float = -10.0
     undesired_contact: float = -0.1
+    joint_pos: float = 0.0  # weight of the optional joint-position term (module docstring); 0: off
+    joint_pos_sigma: float = 1.0  # its σ, rad, on the L2 norm of the 29-D joint error
+
+    def __post_init__(self):
+        if len(self.weights) != len(TERMS) or len(self.sigmas) != len(TERMS):
+            raise ValueError(f"reward: {len(TERMS)} weights and sigmas expected ({', '.join(TERMS)}), got "
+                             f"{len(self.weights)} and {len(self.sigmas)}")
+        if self.joint_pos < 0 or not self.joint_pos_sigma > 0:
+            raise ValueError(f"reward: joint_pos must be >= 0 and joint_pos_sigma > 0, got {self.joint_pos} and "
+                             f"{self.joint_pos_sigma}")
 
     @property
     def total_weight(self) -> float:
@@ -72,6 +87,12 @@ def tracking_terms(robot: BodyState, ref: BodyState, cfg: RewardConfig) -> jax.A
 def tracking_score(terms: jax.Array, cfg: RewardConfig) -> jax.Array:
     """Per-step tracking score s_t ∈ [0, 1] for the adaptive sampler: Σ r_i / Σ w_i."""
     return jnp.sum(terms) / cfg.total_weight
+
+
+def joint_pos_term(joint_pos: jax.Array, ref_joint_pos: jax.Array, cfg: RewardConfig) -> jax.Array:
+    """The optional joint-position term w·exp(−‖q − q_ref‖²/σ²) (0 when cfg.joint_pos is 0)."""
+    e = jnp.sum(jnp.square(joint_pos - ref_joint_pos), axis=-1)
+    return cfg.joint_pos * jnp.exp(-e / cfg.joint_pos_sigma**2)
 
 
 def action_rate(action: jax.Array, last_action: jax.Array) -> jax.Array:

@@ -156,3 +156,31 @@ def test_bad_configuration_errors(setup):
     with pytest.raises(ValueError, match="needs TrackingEnv"):
         env.set_reference_buffer(setup[5], {})
     assert robot.NUM_JOINTS == env.action_size
+
+
+def test_joint_pos_reward_adds_its_term(setup):
+    # the optional joint-position term (rewards.RewardConfig.joint_pos; off in the paper's Tab. 1a): the reward
+    # gains exactly w·exp(-|q - q_ref|^2/σ^2) against the library frame the step tracked, logged as
+    # reward/joint_pos; the tracking score (the sampler's difficulty) is unchanged; off, it is not logged
+    env, params, probs, _, step, state, lib = setup
+    assert "reward/joint_pos" not in state.metrics
+    w, sigma = 2.0, 0.7
+    cfg = dataclasses.replace(env.cfg, reward=dataclasses.replace(env.cfg.reward, joint_pos=w, joint_pos_sigma=sigma))
+    on = TrackingEnv(cfg, num_envs=N)
+    a = 0.3 * jax.random.normal(jax.random.PRNGKey(5), (N, 29))
+    s0 = on.reset(jax.random.PRNGKey(0), probs, params)
+    s_on, s_off = jax.jit(on.step)(s0, a, probs, params), step(state, a, probs, params)
+    q = np.asarray(s_on.data.qpos)[:, np.asarray(on.spec.qpos_adr)]
+    q_ref = np.asarray(lib.joint_pos)[np.asarray(s_on.info["frame"])]
+    live = np.asarray(s_on.done) < 0.5  # an auto-reset env's qpos is its next episode's
+    expect = w * np.exp(-np.sum((q - q_ref) ** 2, -1) / sigma**2)
+    np.testing.assert_allclose(np.asarray(s_on.metrics["reward/joint_pos"])[live], expect[live], rtol=1e-4)
+    assert 0 < expect[live].min() and expect.max() <= w
+    np.testing.assert_allclose(np.asarray(s_on.reward),
+                               np.asarray(s_off.reward) + np.asarray(s_on.metrics["reward/joint_pos"]), atol=1e-4)
+    # two programs: float32 rounding (measured 7e-6); the term in the score would move it by ~w/Σw = 0.3
+    np.testing.assert_allclose(np.asarray(s_on.metrics["score"]), np.asarray(s_off.metrics["score"]), rtol=1e-4)
+    with pytest.raises(ValueError, match="joint_pos_sigma"):
+        rewards.RewardConfig(joint_pos=1.0, joint_pos_sigma=0.0)
+    with pytest.raises(ValueError, match="weights and sigmas"):
+        rewards.RewardConfig(weights=(1.0,))

@@ -72,13 +72,15 @@ def save_learner(out: pathlib.Path, ts: Any, conf: dict, env_steps: int) -> list
 
 
 def _without_batch_and_impl(conf: dict) -> dict:
-    """A continued run may change the env count, the physics backend, the matmul dtype and whether the
-    critic's lr follows the KL factor: none of them shapes the learner."""
+    """A continued run may change the env count, the physics backend, the matmul dtype, whether the
+    critic's lr follows the KL factor and the optional joint-position reward: none of them shapes the learner."""
     conf = json.loads(json.dumps(conf))
     conf.get("ppo", {}).pop("num_envs", None)
     conf.get("env", {}).pop("impl", None)
     conf.get("net", {}).pop("dtype", None)
     conf.get("ppo", {}).pop("critic_lr_follows_kl", None)
+    for k in ("joint_pos", "joint_pos_sigma"):  # the optional reward term (--joint-pos-reward): not the learner's shape
+        conf.get("env", {}).get("reward", {}).pop(k, None)
     conf.pop("motions", None)  # where the corpus lies; its clips are compared by _check_same_clips
     return conf
 
@@ -179,7 +181,9 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
     print(f"tracker: preset={cfg.preset} policy={cfg.policy} envs={cfg.ppo.num_envs} impl={cfg.env.impl} "
           f"clips={len(meta.clip_names)} bins={env.num_bins} iterations {start}->{cfg.iterations} out={out}"
           + (f" generator={cfg.generator.path} fraction={cfg.generator.fraction}"
-             + (f" gate={cfg.generator.gate}" if cfg.generator.gate else "") if cfg.generator.enabled else ""))
+             + (f" gate={cfg.generator.gate}" if cfg.generator.gate else "") if cfg.generator.enabled else "")
+          + (f" joint_pos_reward={cfg.env.reward.joint_pos},{cfg.env.reward.joint_pos_sigma}"
+             if cfg.env.reward.joint_pos else ""))
     for it in range(start, cfg.iterations):
         ts, m = iteration_fn(ts)
         done = it + 1
@@ -261,6 +265,9 @@ def parse(argv: list[str] | None = None) -> Args:
                    help="critic lr not scaled by the KL factor (ppo.critic_lr_follows_kl=False; also with --continue)")
     p.add_argument("--dtype", choices=["float32", "bfloat16"], default=None,
                    help="matmul dtype of the networks (params stay float32; also with --continue)")
+    p.add_argument("--joint-pos-reward", default=None, metavar="W[,SIGMA]",
+                   help="add the joint-position term W·exp(-|q - q_ref|^2/SIGMA^2) to the reward (not in the paper's "
+                        "Tab. 1a; SIGMA default 1 rad; W 0 = off; also with --continue)")
     p.add_argument("--checkpoint-every", type=int, default=None)
     p.add_argument("--out", default="runs/tracker")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR (its config.json)")
@@ -318,6 +325,8 @@ def parse(argv: list[str] | None = None) -> Args:
     if a.checkpoint_every:
         cfg = dataclasses.replace(cfg, checkpoint_every=a.checkpoint_every)
     cfg = _with_generator_args(p, a, cfg)
+    if a.joint_pos_reward is not None:
+        cfg = _with_joint_pos_reward(p, a, cfg)
     if a.critic_lr_fixed and not a.resume:
         cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, critic_lr_follows_kl=False))
     if a.iterations is not None or a.steps is not None:
@@ -325,6 +334,22 @@ def parse(argv: list[str] | None = None) -> Args:
         cfg = dataclasses.replace(cfg, iterations=n)
     return Args(cfg, out, a.resume is not None, a.overwrite, a.time_limit,
                 pathlib.Path(a.cont) if a.cont else None)
+
+
+def _with_joint_pos_reward(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
+    """`cfg` with --joint-pos-reward W[,SIGMA] in env.reward (rewards.RewardConfig.joint_pos)."""
+    if a.resume:
+        p.error(f"--resume takes its config from {a.resume}/config.json; --joint-pos-reward cannot change it "
+                "(use --continue)")
+    parts = [x.strip() for x in a.joint_pos_reward.split(",")]
+    try:
+        if not 1 <= len(parts) <= 2:
+            raise ValueError("expected W or W,SIGMA")
+        w, sigma = float(parts[0]), float(parts[1]) if len(parts) == 2 else cfg.env.reward.joint_pos_sigma
+        reward = dataclasses.replace(cfg.env.reward, joint_pos=w, joint_pos_sigma=sigma)
+    except ValueError as e:
+        p.error(f"--joint-pos-reward {a.joint_pos_reward!r}: {e}")
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, reward=reward))
 
 
 def _with_generator_args(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
