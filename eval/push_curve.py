@@ -1,0 +1,101 @@
+"""CR against push size pooled over several evaluations (issue #16 item 3): the `results.json` of `eval.sim2sim`
+or `eval.mjx_eval` runs that differ only in their push directions (`--seed`, or `--push-repeats` draws inside
+one MJX run) become one curve per method with the pushes actually applied counted, so a table can say how
+many pushes stand behind each point.
+
+    python -m eval.push_curve runs/eval_push_seed0/results.json runs/eval_push_seed1/results.json \
+        --set full --out runs/push_curve
+
+Per (method, push size): CR over every pooled rollout (frame-weighted, as `heracles_jax.metrics.aggregate`),
+the rollouts and pushes behind it, and the spread of the per-file CRs (min–max; a single file gives none).
+The unpushed column is the same in every file (the seed only draws push directions): it is pooled once per
+file like the others, which leaves its CR unchanged. Writes push_curve.md, push_curve.json and
+push_curve.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+from collections.abc import Sequence
+
+from eval import report
+from heracles_jax import cli, metrics
+
+
+def load_clips(path: str | pathlib.Path, set_name: str) -> list[dict]:
+    """The clip results of `set_name` in one results.json (sim2sim's or mjx_eval's), tagged with the file."""
+    p = pathlib.Path(path)
+    data = json.loads(p.read_text())
+    if "clips" not in data:
+        raise ValueError(f"{p}: not an evaluation results.json (no 'clips')")
+    clips = [dict(c, source=str(p)) for c in data["clips"] if c.get("set") == set_name]
+    if not clips:
+        raise ValueError(f"{p}: no rollouts of the {set_name!r} set")
+    return clips
+
+
+def curve(clips: Sequence[dict]) -> list[dict]:
+    """One row per (method, push): pooled CR, rollouts, pushes and the per-file CR range, in first-seen order."""
+    groups: dict[tuple[str, float], list[dict]] = {}
+    for c in clips:
+        groups.setdefault((c["method"], float(c["push"])), []).append(c)
+    rows = []
+    for (m, p), cs in groups.items():
+        per_file = {}
+        for c in cs:
+            per_file.setdefault(c["source"], []).append(c)
+        crs = [metrics.aggregate(v)["cr"] for v in per_file.values()]
+        rows.append(dict(method=m, push=p, set=cs[0]["set"], **metrics.aggregate(cs), rollouts=len(cs),
+                         pushes=int(sum(c.get("pushes", 0) for c in cs)), files=len(per_file),
+                         cr_min=min(crs), cr_max=max(crs)))
+    return rows
+
+
+def table(rows: Sequence[dict]) -> str:
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    sizes = sorted({r["push"] for r in rows})
+    at = {(r["method"], r["push"]): r for r in rows}
+    lines = ["| Method | " + " | ".join(f"{p:g} m/s" for p in sizes) + " |", "|" + "---|" * (len(sizes) + 1)]
+    for m in methods:
+        cells = []
+        for p in sizes:
+            r = at.get((m, p))
+            if r is None:
+                cells.append("–")
+                continue
+            spread = f" ({100 * r['cr_min']:.1f}–{100 * r['cr_max']:.1f})" if r["files"] > 1 else ""
+            cells.append(f"{100 * r['cr']:.1f}{spread}")
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    lines += ["", "Pushes applied (a rollout stops 2 s after it fails, so fewer at larger sizes):", "",
+              lines[0], lines[1]]
+    for m in methods:
+        lines.append(f"| {m} | " + " | ".join(str(at[(m, p)]["pushes"]) if (m, p) in at else "–"
+                                              for p in sizes) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("results", nargs="+", help="results.json files of eval.sim2sim / eval.mjx_eval")
+    p.add_argument("--set", default="full", help="the pushed set (default full)")
+    p.add_argument("--out", default="runs/push_curve")
+    a = p.parse_args(argv)
+    with cli.bad_input((ValueError, OSError, KeyError, json.JSONDecodeError)):
+        clips = [c for path in a.results for c in load_clips(path, a.set)]
+    rows = curve(clips)
+    out = pathlib.Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    text = (f"CR (%) vs push size, {a.set} set, pooled over {len(a.results)} file(s) (per-file range in "
+            f"parentheses).\n\n" + table(rows) + "\n")
+    (out / "push_curve.md").write_text(text)
+    report.write_json(out / "push_curve.json", {"results": list(a.results), "set": a.set, "rows": rows})
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    report.robustness_plot(rows, a.set, methods, out / "push_curve.png")
+    print(text)
+
+
+if __name__ == "__main__":
+    sys.exit(cli.run(main))

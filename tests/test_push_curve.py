@@ -1,0 +1,52 @@
+"""eval.push_curve: pooling results files that differ only in push directions, against metrics.aggregate on
+the pooled rollouts; pushes counted; the per-file range; bad input as one clear error."""
+
+import json
+
+import numpy as np
+import pytest
+
+from eval import push_curve
+from heracles_jax import metrics
+
+
+def _clip(method, push, cr, frames, pushes, name):
+    return dict(method=method, push=push, set="full", cr=cr, frames=frames, pushes=pushes, clip=name,
+                joint_err=1.0, height_err=0.1, ori_err=0.2, linvel_err=0.3)
+
+
+def _write(path, clips):
+    path.write_text(json.dumps({"meta": {}, "clips": clips + [dict(clips[0], set="fall_recovery")]}))
+    return path
+
+
+def test_pools_files_frame_weighted(tmp_path):
+    a = _write(tmp_path / "a.json", [_clip("iFSQ", 1.0, 1.0, 100, 5, "x"), _clip("iFSQ", 1.0, 0.5, 300, 7, "y"),
+                                     _clip("iFSQ", 0.0, 0.9, 400, 0, "x")])
+    b = _write(tmp_path / "b.json", [_clip("iFSQ", 1.0, 0.0, 100, 2, "x"), _clip("iFSQ", 1.0, 0.5, 300, 9, "y"),
+                                     _clip("iFSQ", 0.0, 0.9, 400, 0, "x")])
+    clips = push_curve.load_clips(a, "full") + push_curve.load_clips(b, "full")
+    rows = {(r["method"], r["push"]): r for r in push_curve.curve(clips)}
+    pushed = rows[("iFSQ", 1.0)]
+    assert pushed["cr"] == pytest.approx(metrics.aggregate([c for c in clips if c["push"] == 1.0])["cr"])
+    assert pushed["cr"] == pytest.approx((100 * 1.0 + 300 * 0.5 + 100 * 0.0 + 300 * 0.5) / 800)
+    assert (pushed["rollouts"], pushed["pushes"], pushed["files"]) == (4, 23, 2)
+    assert (pushed["cr_min"], pushed["cr_max"]) == (pytest.approx(0.375), pytest.approx(0.625))
+    assert rows[("iFSQ", 0.0)]["cr"] == pytest.approx(0.9)  # the unpushed column, the same in both files
+    text = push_curve.table(list(rows.values()))
+    assert "50.0 (37.5–62.5)" in text and "| iFSQ | 0 | 23 |" in text
+    push_curve.main([str(a), str(b), "--out", str(tmp_path / "out")])
+    saved = json.loads((tmp_path / "out" / "push_curve.json").read_text())
+    assert np.isclose(saved["rows"][0]["cr"], rows[("iFSQ", 1.0)]["cr"])
+    assert (tmp_path / "out" / "push_curve.png").stat().st_size > 1000
+
+
+def test_bad_input(tmp_path):
+    (tmp_path / "x.json").write_text(json.dumps({"meta": {}}))
+    with pytest.raises(SystemExit, match="error:.*x.json.*no 'clips'"):
+        push_curve.cli.run(push_curve.main, [str(tmp_path / "x.json")])
+    a = _write(tmp_path / "a.json", [_clip("iFSQ", 1.0, 1.0, 100, 5, "x")])
+    with pytest.raises(SystemExit, match="no rollouts of the 'discretized' set"):
+        push_curve.cli.run(push_curve.main, [str(a), "--set", "discretized"])
+    with pytest.raises(SystemExit, match="error:"):
+        push_curve.cli.run(push_curve.main, [str(tmp_path / "missing.json")])
