@@ -168,8 +168,8 @@ def test_joint_pos_reward_adds_its_term(setup):
     cfg = dataclasses.replace(env.cfg, reward=dataclasses.replace(env.cfg.reward, joint_pos=w, joint_pos_sigma=sigma))
     on = TrackingEnv(cfg, num_envs=N)
     a = 0.3 * jax.random.normal(jax.random.PRNGKey(5), (N, 29))
-    s0 = on.reset(jax.random.PRNGKey(0), probs, params)
-    s_on, s_off = jax.jit(on.step)(s0, a, probs, params), step(state, a, probs, params)
+    # the reward config does not enter the reset: step both envs from the module's reset state (one compile)
+    s_on, s_off = jax.jit(on.step)(state, a, probs, params), step(state, a, probs, params)
     q = np.asarray(s_on.data.qpos)[:, np.asarray(on.spec.qpos_adr)]
     q_ref = np.asarray(lib.joint_pos)[np.asarray(s_on.info["frame"])]
     live = np.asarray(s_on.done) < 0.5  # an auto-reset env's qpos is its next episode's
