@@ -80,6 +80,12 @@ class EnvConfig:
     def paper(cls, **kw) -> EnvConfig:
         return cls(impl="warp", **kw)
 
+    def clean(self) -> EnvConfig:
+        """This config with domain randomization, training pushes and observation noise off (evaluation)."""
+        return dataclasses.replace(self, randomization=dataclasses.replace(self.randomization, enabled=False,
+                                                                           push=False),
+                                   noise=dataclasses.replace(self.noise, scale=0.0))
+
     @classmethod
     def preset(cls, name: str, **kw) -> EnvConfig:
         if name not in ("smoke", "gpu", "paper"):

@@ -52,9 +52,7 @@ def eval_env_config(env_cfg: EnvConfig, impl: str = "jax") -> EnvConfig:
     """The tracker's env config at evaluation settings (module docstring)."""
     inf = float("inf")
     return dataclasses.replace(
-        env_cfg, impl=impl, max_episode_steps=2**30,
-        randomization=dataclasses.replace(env_cfg.randomization, enabled=False, push=False),
-        noise=dataclasses.replace(env_cfg.noise, scale=0.0),
+        env_cfg.clean(), impl=impl, max_episode_steps=2**30,
         termination=TerminationConfig(root_height=inf, root_tilt=inf, end_effector_height=inf, min_steps=0),
     )
 

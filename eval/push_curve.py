@@ -39,11 +39,8 @@ def load_clips(path: str | pathlib.Path, set_name: str) -> list[dict]:
 
 def curve(clips: Sequence[dict]) -> list[dict]:
     """One row per (method, push): pooled CR, rollouts, pushes and the per-file CR range, in first-seen order."""
-    groups: dict[tuple[str, float], list[dict]] = {}
-    for c in clips:
-        groups.setdefault((c["method"], float(c["push"])), []).append(c)
     rows = []
-    for (m, p), cs in groups.items():
+    for (_, p, m), cs in report.group(clips).items():  # one set: load_clips reads one
         per_file = {}
         for c in cs:
             per_file.setdefault(c["source"], []).append(c)

@@ -36,32 +36,17 @@ SETTINGS = ("train", "clean")  # the training env as configured / DR, pushes and
 def probe_env(env_cfg, setting: str, num_envs: int, impl: str = "jax") -> TrackingEnv:
     if setting not in SETTINGS:
         raise ValueError(f"setting {setting!r}: expected one of {SETTINGS}")
-    cfg = dataclasses.replace(env_cfg, impl=impl)
-    if setting == "clean":
-        cfg = dataclasses.replace(cfg, randomization=dataclasses.replace(cfg.randomization, enabled=False, push=False),
-                                  noise=dataclasses.replace(cfg.noise, scale=0.0))
-    return TrackingEnv(cfg, num_envs)
-
-
-def _log_std(params) -> jax.Array:
-    """The actor's state-independent log_std leaf (networks: every actor has one)."""
-    flat = jax.tree_util.tree_flatten_with_path(params)[0]
-    found = [v for p, v in flat if "log_std" in jax.tree_util.keystr(p)]
-    if len(found) != 1:
-        raise ValueError(f"expected one log_std leaf in the actor, found {len(found)}")
-    return found[0]
+    cfg = env_cfg.clean() if setting == "clean" else env_cfg
+    return TrackingEnv(dataclasses.replace(cfg, impl=impl), num_envs)
 
 
 def make_rollout(env: TrackingEnv, tracker, env_params, steps: int, sampled: bool):
     """jitted key -> (metrics per step (T, n) dict, joint error (T, n, 29) robot - library, done (T, n))."""
     probs = uniform_bin_probs(env_params.lib)
     adr = jnp.asarray(np.asarray(env.spec.qpos_adr))
-    std = jnp.exp(_log_std(tracker.params))
 
-    def step(carry, key):
-        a = tracker.policy_fn(tracker.params, tracker.normalizer, carry.obs)
-        if sampled:
-            a = a + std * jax.random.normal(key, a.shape)
+    def step(carry, key):  # the policy's own sample (as PPO's rollout draws it) or its mean
+        a = tracker.policy_fn(tracker.params, tracker.normalizer, carry.obs, key if sampled else None)
         st = env.step(carry, a, probs, env_params)
         err = st.data.qpos[:, adr] - env_params.lib.joint_pos[st.info["frame"]]
         return st, (st.metrics, err, st.done)

@@ -46,3 +46,15 @@ def test_bad_input(tmp_path):
         reward_probe.cli.run(reward_probe.main, ["--motions", str(tmp_path / "nothing.npz")])
     with pytest.raises(ValueError, match="setting"):
         reward_probe.probe_env(None, "windy", 2)
+
+
+def test_clean_setting_turns_off_randomization_pushes_and_noise_only():
+    import dataclasses
+
+    from envs.config import EnvConfig
+
+    cfg = EnvConfig.gpu()
+    clean = cfg.clean()
+    assert not clean.randomization.enabled and not clean.randomization.push and clean.noise.scale == 0.0
+    assert cfg.randomization.enabled and cfg.randomization.push and cfg.noise.scale > 0  # the training env's
+    assert dataclasses.replace(clean, randomization=cfg.randomization, noise=cfg.noise) == cfg
