@@ -89,3 +89,24 @@ def test_fall_recovery_on_the_synthetic_corpus(lib_meta):
     assert z.min() < 0.3 and z[0] > 0.65 and z[-1] > 0.65 and f.num_frames <= 1000
     short, _ = views.fall_recovery_view(lib, meta, max_seconds=4.0)
     assert short.num_frames == 200 and np.asarray(short.root_pos[-1, 2]) > 0.65  # keeps the get-up end
+
+
+def test_reorder_clips_keeps_each_clips_frames_bins_and_category(lib_meta):
+    # a corpus rebuilt from the same files in another order: a learner's bin sampler indexes bins by clip
+    # order, so --continue puts the clips back in the learner's order, each clip's frames untouched
+    lib, meta = lib_meta
+    order = list(reversed(meta.clip_names))
+    r, rm = views.reorder_clips(lib, meta, order)
+    assert list(rm.clip_names) == order and r.num_frames == lib.num_frames and r.num_bins == lib.num_bins
+    bins = lambda m, lb, c: int(np.sum(np.asarray(lb.bin_clip) == c))  # noqa: E731
+    for new_c, name in enumerate(order):
+        c = meta.clip_id(name)
+        s, n = int(lib.clip_start[c]), int(lib.clip_length[c])
+        s2 = int(r.clip_start[new_c])
+        assert int(r.clip_length[new_c]) == n and bins(meta, r, new_c) == bins(meta, lib, c)
+        assert rm.category_names[int(r.clip_category[new_c])] == meta.clip_categories[c]
+        for k in ("qpos", "body_pos", "root_linvel_w"):
+            np.testing.assert_array_equal(np.asarray(getattr(r, k))[s2:s2 + n], np.asarray(getattr(lib, k))[s:s + n])
+    assert views.reorder_clips(lib, meta, meta.clip_names)[0] is lib  # already in order: the same library
+    with pytest.raises(ValueError, match=r"corpus.npz: other clips than expected.*missing \['nope'\]"):
+        views.reorder_clips(lib, meta, order[:-1] + ["nope"], where="corpus.npz")

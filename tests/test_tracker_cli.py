@@ -52,9 +52,13 @@ def test_parse_flags(tmp_path):
         tracker.parse(["--resume", str(tmp_path / "missing")])
 
 
-def _toy_build(cfg, devices=None):
-    # train.tracker's loop on the toy env (the TrackingEnv iteration takes a minute to compile on this CPU)
+def _toy_build(cfg, devices=None, clip_order=None):
+    # train.tracker's loop on the toy env (the TrackingEnv iteration takes a minute to compile on this CPU);
+    # its one clip is "toy", and like the real build it refuses a learner state of other clips
     import types
+
+    if clip_order is not None and list(clip_order) != ["toy"]:
+        raise SystemExit(f"other clips than expected: {clip_order}")
 
     from train import ppo
     from train.toy_env import PointMassConfig, PointMassEnv, ToyActor, ToyCritic
@@ -226,12 +230,26 @@ def test_continue_takes_the_same_corpus_at_another_path(tmp_path, monkeypatch):
     assert b.cfg.motions == (str(moved.absolute()),)
     ts = tracker.train(b.cfg, b.out, quiet=True, continue_from=b.continue_from)
     assert int(ts.iteration) == 3
-    side = src / "policy.msgpack.json"
-    side.write_text(json.dumps(dict(json.loads(side.read_text()), motion_clips=["other_clip"])))
-    with pytest.raises(SystemExit, match="other clips than the run was trained on"):
+    assert tracker.recorded_clip_order(src) == ["toy"]  # the learner state records its clip order
+    learner = src / "learner.json"
+    manifest = json.loads(learner.read_text())
+    learner.write_text(json.dumps(dict(manifest, extra=dict(manifest["extra"], clip_names=["other_clip"]))))
+    with pytest.raises(SystemExit, match="other clips"):
         tracker.train(b.cfg, tmp_path / "next2", quiet=True, continue_from=b.continue_from)
+    learner.unlink()  # a deploy file alone (no learner state): its motion_clips are the record
+    assert tracker.recorded_clip_order(src) == ["toy"]
     with pytest.raises(SystemExit):  # --resume is exact: its motions stay
         tracker.parse(["--resume", str(src), "--motions", str(moved)])
+
+
+def test_build_puts_the_corpus_in_the_learners_clip_order_or_refuses():
+    # the real build (synthetic corpus, nothing compiled): the learner's order is taken, other clips refused
+    cfg = tracker.parse(["--envs", "2", "--impl", "jax"]).cfg
+    order = list(reversed(tracker.load_motions(None)[1].clip_names))
+    *_, meta = tracker.build(cfg, clip_order=order)
+    assert list(meta.clip_names) == order
+    with pytest.raises(SystemExit, match="other clips than expected.*missing \\['nope'\\].*trained on other clips"):
+        tracker.build(cfg, clip_order=order[:-1] + ["nope"])
 
 
 def test_recorded_paths_are_relative_below_the_working_directory(tmp_path, monkeypatch):

@@ -41,7 +41,7 @@ def export_from_learner(run: pathlib.Path, out: pathlib.Path | None = None) -> p
         raise SystemExit(f"{run}: no {tracker.LEARNER}.json there (no learner state to export)")
     cfg = tracker.config_from_dict(json.loads(conf_path.read_text()))
     small = template_config(cfg)
-    _, _, init_fn, _, _, meta = tracker.build(small)
+    _, _, init_fn, _, _, meta = tracker.build(small, clip_order=tracker.recorded_clip_order(run))
     ts = tracker.load_learner(run, init_fn(jax.random.PRNGKey(small.seed)), checkpoint.config_to_dict(small))
     return tracker.export(run, ts, cfg, meta, out)
 

@@ -20,13 +20,14 @@ import pathlib
 import shutil
 import sys
 import time
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import jax
 import numpy as np
 
 from envs.generated import make_env
-from heracles_jax import checkpoint, cli, networks, runlog, tree_file
+from heracles_jax import checkpoint, cli, motion, networks, runlog, tree_file
 from heracles_jax.generator import loop
 from heracles_jax.motion import load_motions
 from train import ppo
@@ -38,10 +39,17 @@ CURVES = ("episode/return", "episode/length", "episode/score", "reward/mean_step
           "lr/factor", "sampler/entropy", "env/nonfinite", "env/mix/score_generator", "env/mix/score_library")
 
 
-def build(cfg: TrackerConfig, devices=None, phases: bool = False):
+def build(cfg: TrackerConfig, devices=None, phases: bool = False, clip_order: list[str] | None = None):
     """(env, env_params, init_fn, iteration_fn, actor, meta) for a config; phases=True appends the
-    phase-split functions of ppo.make_train_fns (for `make bench`)."""
+    phase-split functions of ppo.make_train_fns (for `make bench`). `clip_order` (a learner state's clips,
+    see `recorded_clip_order`) puts the corpus's clips in that order, so the bin sampler's state keeps
+    meaning the same bins; a corpus of other clips is refused."""
     lib, meta = load_motions(list(cfg.motions) if cfg.motions else None)
+    if clip_order is not None:
+        try:
+            lib, meta = motion.reorder_clips(lib, meta, clip_order, where=f"motions {list(cfg.motions)}")
+        except ValueError as e:
+            raise SystemExit(f"{e}: the learner state was trained on other clips") from None
     env, params = make_env(cfg.env, cfg.ppo.num_envs, cfg.generator, lib)
     actor, critic = networks.make_tracker_networks(cfg.net)
     fns = ppo.make_train_fns(
@@ -63,12 +71,14 @@ CONTINUE_IGNORED = ("iterations", "checkpoint_every", "log_every", "generator") 
 # (and ppo.num_envs / env.impl, compared below through the learner tree and the rest of the config)
 
 
-def save_learner(out: pathlib.Path, ts: Any, conf: dict, env_steps: int) -> list[pathlib.Path]:
+def save_learner(out: pathlib.Path, ts: Any, conf: dict, env_steps: int,
+                 clip_names: Sequence[str]) -> list[pathlib.Path]:
     """The portable learner state of `ts` (no env state) beside the deploy file; each part <= 15 MiB.
     `env_steps` is the run's total (runs continued with another env count make it differ from
-    iteration · envs · rollout_len)."""
+    iteration · envs · rollout_len); `clip_names` the corpus order its bin sampler's state follows."""
     return tree_file.save_tree(out, LEARNER, ppo.learner_state(ts), conf,
-                               extra={"iteration": int(ts.iteration), "env_steps": int(env_steps)})
+                               extra={"iteration": int(ts.iteration), "env_steps": int(env_steps),
+                                      "clip_names": list(clip_names)})
 
 
 def _without_batch_and_impl(conf: dict) -> dict:
@@ -81,18 +91,21 @@ def _without_batch_and_impl(conf: dict) -> dict:
     conf.get("ppo", {}).pop("critic_lr_follows_kl", None)
     for k in ("joint_pos", "joint_pos_sigma"):  # the optional reward term (--joint-pos-reward): not the learner's shape
         conf.get("env", {}).get("reward", {}).pop(k, None)
-    conf.pop("motions", None)  # where the corpus lies; its clips are compared by _check_same_clips
+    conf.pop("motions", None)  # where the corpus lies; its clips are matched by build(clip_order=...)
     return conf
 
 
-def _check_same_clips(src: pathlib.Path, clip_names) -> None:
-    """--continue: the corpus (maybe at another path) must be the one src was trained on, clip for clip."""
+def recorded_clip_order(src: pathlib.Path) -> list[str] | None:
+    """The clip order a run in `src` was trained in: its learner state's (learner.json), else its deploy
+    file's (policy.msgpack.json); None when neither records it."""
+    learner = src / f"{LEARNER}.json"
+    if learner.is_file():
+        names = tree_file.read_manifest(src, LEARNER).get("extra", {}).get("clip_names")
+        if names is not None:
+            return list(names)
     side = src / "policy.msgpack.json"
-    was = json.loads(side.read_text()).get("motion_clips") if side.is_file() else None
-    if was is not None and list(was) != list(clip_names):
-        raise SystemExit(f"--continue {src}: the motions hold other clips than the run was trained on "
-                         f"({len(clip_names)} clips, first {list(clip_names)[:3]}; {side}: {len(was)}, "
-                         f"first {was[:3]})")
+    names = json.loads(side.read_text()).get("motion_clips") if side.is_file() else None
+    return None if names is None else list(names)
 
 
 def load_learner(src: pathlib.Path, ts: Any, conf: dict) -> Any:
@@ -167,9 +180,8 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
     _prepare_out(out, resume, overwrite, continue_from)
     conf = checkpoint.config_to_dict(cfg)
     (out / "config.json").write_text(json.dumps(conf, indent=2))
-    env, params, init_fn, iteration_fn, actor, meta = build(cfg)
-    if continue_from is not None:
-        _check_same_clips(continue_from, meta.clip_names)
+    order = recorded_clip_order(continue_from) if continue_from is not None else None
+    env, params, init_fn, iteration_fn, actor, meta = build(cfg, clip_order=order)
     ts, start = _start_state(cfg, conf, init_fn, ckpt_dir, resume, continue_from)
     log = runlog.CsvLog(out / "metrics.csv", resume=resume or continue_from is not None)
     # rows logged after the state we start from are dropped; wall time continues from the last kept row
@@ -209,7 +221,7 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
         if done % cfg.checkpoint_every == 0 or done == cfg.iterations or out_of_time:
             if checkpoint.latest_step(ckpt_dir) != done:
                 checkpoint.save(ckpt_dir, done, ts, conf)
-            save_learner(out, ts, conf, steps0 + (done - start) * steps_per_it)
+            save_learner(out, ts, conf, steps0 + (done - start) * steps_per_it, meta.clip_names)
             export(out, ts, cfg, meta)
         if out_of_time:
             print(f"time limit {time_limit:.0f} s reached at iteration {done}: checkpoint and learner state "

@@ -33,6 +33,7 @@ from heracles_jax.motion.views import (
     eval_windows,
     fall_recovery_segments,
     fall_recovery_view,
+    reorder_clips,
     sub_library,
 )
 
@@ -88,6 +89,7 @@ __all__ = [
     "library_from_clips",
     "load_clips",
     "load_library",
+    "reorder_clips",
     "load_motions",
     "read_motion",
     "sample_start",

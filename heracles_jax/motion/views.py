@@ -11,6 +11,7 @@
   if it starts low) and ends when the pelvis is back above `high`. The view pads each segment by
   `pad_seconds` on both sides (within the clip); a segment longer than `max_seconds` keeps its final
   `max_seconds` (the get-up). Windows of one clip may overlap; each is rolled out on its own.
+- `reorder_clips`: the same clips in another order (a learner state's clip order).
 Frames are copied with their fields as computed on the full clip (velocities at a window edge are the
 central differences of the original), never recomputed.
 """
@@ -92,6 +93,26 @@ def sub_library(
     return library_from_arrays(
         fields, seg_len, [int(cat[s.clip]) for s in segments], meta.bin_frames
     ), new_meta
+
+
+def reorder_clips(
+    lib: MotionLibrary, meta: LibraryMeta, names: Sequence[str], where: str = "library"
+) -> tuple[MotionLibrary, LibraryMeta]:
+    """The same clips in the order `names` (e.g. the order a learner state's bin sampler was trained in:
+    a corpus rebuilt from the same files listed in another order). Frames are copied, never recomputed.
+    Raises ValueError naming `where` and the clips missing or extra when the two sets differ."""
+    names = list(names)
+    have = list(meta.clip_names)
+    missing, extra = sorted(set(names) - set(have)), sorted(set(have) - set(names))
+    if missing or extra or len(names) != len(have):
+        raise ValueError(f"{where}: other clips than expected ({len(have)} here, {len(names)} expected; "
+                         f"missing {missing[:3]}{'...' if len(missing) > 3 else ''}, "
+                         f"extra {extra[:3]}{'...' if len(extra) > 3 else ''})")
+    if names == have:
+        return lib, meta
+    lengths = np.asarray(lib.clip_length)
+    segs = [Segment(c, 0, int(lengths[c]), n) for c, n in ((meta.clip_id(n), n) for n in names)]
+    return sub_library(lib, meta, segs)
 
 
 def window_segments(lib: MotionLibrary, meta: LibraryMeta, max_seconds: float = 20.0) -> list[Segment]:
