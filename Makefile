@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 # export needs only the [deploy] extra). `pip check` reports that declared conflict; it is expected.
 JAX2ONNX ?= jax2onnx==0.17.1
 
-.PHONY: install test lint bench train-tracker train-generator eval
+.PHONY: install test lint bench train-tracker train-generator eval data
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -39,3 +39,18 @@ train-generator: $(STAMP)
 
 eval: $(STAMP)
 	$(PY) -m eval.sim2sim $(ARGS)
+
+# The real-data corpora of the README's results: the held-out clips (never trained on) and the training
+# corpus of every other clip, bones_seed_g1 then lafan1_g1, files in name order: the clip order the shipped
+# learner state was trained in (a corpus built in another order is put back in that order by --continue).
+MOTIONS ?= ../shared/motions
+HELDOUT := lafan1_g1/walk1_subject2 lafan1_g1/dance2_subject4 lafan1_g1/fallAndGetUp2_subject3 \
+  lafan1_g1/run2_subject4 lafan1_g1/fight1_subject3 lafan1_g1/jumps1_subject2 \
+  bones_seed_g1/walk_forward_loop_002__A024 bones_seed_g1/flip_090_002__A304
+data: $(STAMP)
+	@test -d $(MOTIONS)/lafan1_g1 -a -d $(MOTIONS)/bones_seed_g1 || \
+	  { echo "make data: no lafan1_g1/ and bones_seed_g1/ in MOTIONS=$(MOTIONS)"; exit 1; }
+	$(PY) -m heracles_jax.motion build $(addprefix $(MOTIONS)/,$(addsuffix .csv,$(HELDOUT))) --out data_cache/test_real.npz
+	$(PY) -m heracles_jax.motion build $(filter-out $(addprefix $(MOTIONS)/,$(addsuffix .csv,$(HELDOUT))), \
+	  $(sort $(wildcard $(MOTIONS)/bones_seed_g1/*.csv)) $(sort $(wildcard $(MOTIONS)/lafan1_g1/*.csv))) \
+	  --out data_cache/train_real.npz
