@@ -63,6 +63,7 @@ class EnvConfig:
     contact_margin: float = 0.005  # a geom whose lowest point is within this of the floor is in contact
     warp_contacts_per_env: int = 32  # impl='warp': size of the shared contact pool per env (sim.blank_data)
     warp_constraints_per_env: int = 128  # impl='warp': constraint rows per env
+    solver: tuple[int, ...] = ()  # (iterations, ls_iterations) of the Newton solver; () = the model file's 3 / 5
     reward: RewardConfig = RewardConfig()
     randomization: RandomizationConfig = RandomizationConfig()
     noise: ObsNoiseConfig = ObsNoiseConfig()

@@ -73,7 +73,7 @@ class TrackingEnv:
         self.num_envs = num_envs
         self.reference = reference
         self.buffer_len = buffer_len
-        self.mj_model = robot.load_mj_model()
+        self.mj_model = robot.load_mj_model(solver=cfg.solver)
         self.spec = robot.robot_spec(self.mj_model)
         self.mx = sim.put_model(self.mj_model, impl=cfg.impl)
         self._blank = sim.blank_data(self.mj_model, cfg.impl, num_envs, cfg.warp_contacts_per_env,

@@ -96,9 +96,9 @@ def make_jobs(sets: dict[str, list[ClipRef]], cfg: MJXEvalConfig) -> list[Job]:
 def _runner(method: MethodSpec, cfg: MJXEvalConfig, trackers: dict[str, Any]):
     from eval import mjx_rollout, policy
 
-    key = str(policy.tracker_file(method.tracker).resolve())
+    key = policy.tracker_key(method)
     if key not in trackers:
-        trackers[key] = policy.load_tracker(method.tracker)
+        trackers[key] = policy.load_tracker(method.tracker, method.solver())
     gen = policy.load_generator(method.generator, method.sampler_overrides()) if method.generator else None
     return mjx_rollout.BatchRunner(trackers[key], cfg.num_envs, cfg.impl, gen,
                                    replan_every=int(method.option("replan_every", 2)),

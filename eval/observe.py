@@ -94,7 +94,7 @@ class Observer:
 
     def __init__(self, env_cfg: EnvConfig, mj_model: mujoco.MjModel | None = None):
         self.env_cfg = env_cfg
-        self.mj_model = robot.load_mj_model() if mj_model is None else mj_model
+        self.mj_model = robot.load_mj_model(solver=env_cfg.solver) if mj_model is None else mj_model
         m = self.mj_model
         self.spec = robot.robot_spec(m)
         s = self.spec

@@ -38,7 +38,7 @@ class Job:
 
 class Session:
     """Loaded methods of one process: MethodSpec -> Runner (built on first use; methods with the same
-    tracker share its compiled step functions)."""
+    tracker and solver budget share its compiled step functions)."""
 
     def __init__(self) -> None:
         self.runners: dict[MethodSpec, Any] = {}
@@ -52,9 +52,9 @@ class Session:
             from eval.rollout import Runner
 
             t0 = time.perf_counter()
-            key = str(policy.tracker_file(spec.tracker).resolve())
+            key = policy.tracker_key(spec)
             if key not in self.trackers:
-                self.trackers[key] = Runner(policy.load_tracker(spec.tracker))
+                self.trackers[key] = Runner(policy.load_tracker(spec.tracker, spec.solver()))
             base = self.trackers[key]
             if spec.generator:
                 gen = policy.load_generator(spec.generator, spec.sampler_overrides())

@@ -9,7 +9,8 @@ e.g. `iFSQ=checkpoints/tracker/policy.msgpack`, `Heracles=ckpt/tracker/policy.ms
 `w/o warm start=ckpt/tracker/policy.msgpack+ckpt/generator@warm_start=0`. Options override the generator's
 sampler (warm_start, inpaint, noise_scale, steps, t_start, fixed_noise) or the closed loop (replan_every,
 lookahead; gate_height / gate_tilt: eval.heracles.GatedPlanner (MethodSpec.gate), generator only off the
-reference).
+reference) or the physics, for any method (solver_iterations, ls_iterations: the Newton budget of the
+evaluating simulator, both together; the evaluators' `--solver I,LS` sets them for every method).
 
 Either part may be an exported ONNX graph (`python -m eval.export`, run by onnxruntime; `eval.onnx_policy`):
 `iFSQ-onnx=onnx:policy.onnx`, `Heracles-onnx=onnx:policy.onnx+onnx:generator.onnx` (a path ending in
@@ -18,6 +19,7 @@ Either part may be an exported ONNX graph (`python -m eval.export`, run by onnxr
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import pathlib
 from collections.abc import Callable
@@ -31,6 +33,7 @@ from heracles_jax import checkpoint
 
 SAMPLER_KEYS = ("warm_start", "inpaint", "noise_scale", "steps", "t_start", "fixed_noise")
 LOOP_KEYS = ("replan_every", "lookahead", "gate_height", "gate_tilt")  # gate_*: eval.heracles.GatedPlanner
+PHYSICS_KEYS = ("solver_iterations", "ls_iterations")  # robot.load_mj_model(solver=...), trackers too
 ONNX_PREFIX = "onnx:"
 
 
@@ -60,6 +63,16 @@ class MethodSpec:
         if h is None and a is None:
             return None
         return (float("inf") if h is None else float(h), float("inf") if a is None else float(a))
+
+    def solver(self) -> tuple[int, ...]:
+        """(iterations, ls_iterations) of the evaluating simulator's Newton solver; () = the model's."""
+        it, ls = self.option("solver_iterations"), self.option("ls_iterations")
+        return () if it is None else (int(it), int(ls))
+
+    def with_solver(self, solver) -> MethodSpec:
+        """This method evaluated with another solver budget ((iterations, ls_iterations); () = the model's)."""
+        kept = tuple((k, v) for k, v in self.options if k not in PHYSICS_KEYS)
+        return dataclasses.replace(self, options=kept + (tuple(zip(PHYSICS_KEYS, solver)) if solver else ()))
 
 
 def _value(text: str) -> Any:
@@ -92,11 +105,14 @@ def parse_method(spec: str) -> MethodSpec:
                 raise ValueError(f"method {name!r}: option {kv!r} is not key=value")
             k, v = kv.split("=", 1)
             k = k.strip()
-            if k not in SAMPLER_KEYS + LOOP_KEYS:
-                raise ValueError(f"method {name!r}: unknown option {k!r} (known: {SAMPLER_KEYS + LOOP_KEYS})")
+            if k not in SAMPLER_KEYS + LOOP_KEYS + PHYSICS_KEYS:
+                raise ValueError(f"method {name!r}: unknown option {k!r} "
+                                 f"(known: {SAMPLER_KEYS + LOOP_KEYS + PHYSICS_KEYS})")
             val = _value(v)
             if k in ("warm_start", "inpaint", "fixed_noise"):
                 val = bool(val)
+            elif k in PHYSICS_KEYS and (isinstance(val, bool) or not isinstance(val, int) or val < 1):
+                raise ValueError(f"method {name!r}: option {k}={v.strip()!r} is not an integer >= 1")
             elif k in LOOP_KEYS and (isinstance(val, (bool, str))
                                      or (k in ("replan_every", "lookahead") and not isinstance(val, int))):
                 kind = "an integer" if k in ("replan_every", "lookahead") else "a number"
@@ -105,8 +121,10 @@ def parse_method(spec: str) -> MethodSpec:
     tracker, _, gen = rest.partition("+")
     if not name or not tracker:
         raise ValueError(f"method {spec!r}: empty name or tracker path")
-    if opts and not gen:
+    if [k for k, _ in opts if k not in PHYSICS_KEYS] and not gen:
         raise ValueError(f"method {name!r}: generator options given without a generator")
+    if len({k for k, _ in opts if k in PHYSICS_KEYS}) == 1:
+        raise ValueError(f"method {name!r}: give solver_iterations and ls_iterations together")
     baked = [k for k, _ in opts if k in SAMPLER_KEYS]
     if baked and is_onnx(gen.strip()):
         raise ValueError(f"method {name!r}: sampler options {baked} cannot change an exported generator "
@@ -159,9 +177,12 @@ class Tracker:
         return self.cfg.env
 
 
-def load_tracker(path: str | pathlib.Path) -> Tracker:
+def load_tracker(path: str | pathlib.Path, solver=()) -> Tracker:
     """Load a tracker artifact written by train.tracker (`<run>/policy.msgpack`) and rebuild its actor;
-    an `onnx:` path gives an `eval.onnx_policy.OnnxTracker` (same interface)."""
+    an `onnx:` path gives an `eval.onnx_policy.OnnxTracker` (same interface). `solver` ((iterations,
+    ls_iterations), MethodSpec.solver) sets the Newton budget of the env config it is evaluated in."""
+    if solver:
+        return with_env_solver(load_tracker(path), solver)
     if is_onnx(path):
         from eval.onnx_policy import OnnxTracker
 
@@ -182,6 +203,24 @@ def load_tracker(path: str | pathlib.Path) -> Tracker:
     to_j = lambda t: jax.tree.map(jnp.asarray, t)  # noqa: E731
     return Tracker(path=str(p), cfg=cfg, params=to_j(params),
                    normalizer=to_j(normalizer) if use_norm else None, policy_fn=policy)
+
+
+def with_env_solver(tracker: Any, solver) -> Any:
+    """A shallow copy of `tracker` whose env config runs the Newton solver with `solver` = (iterations,
+    ls_iterations) (the simulators of both evaluators read it: robot.load_mj_model(solver=...))."""
+    from heracles_jax import robot
+
+    cfg = tracker.cfg
+    new_cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, solver=robot.check_solver(solver)))
+    out = copy.copy(tracker)
+    object.__setattr__(out, "cfg", new_cfg)  # Tracker is frozen; the copy is new, nothing else sees it
+    return out
+
+
+def tracker_key(spec: MethodSpec) -> str:
+    """What identifies a loaded tracker of `spec`: its file and the solver budget it is evaluated with."""
+    solver = spec.solver()
+    return str(tracker_file(spec.tracker).resolve()) + (f"@solver={solver[0]},{solver[1]}" if solver else "")
 
 
 def check_normalizer(tracker: Tracker, obs: dict[str, Any]) -> None:

@@ -117,6 +117,19 @@ def build_sets(lib: MotionLibrary, meta: LibraryMeta, names: Sequence[str] = SET
     return {n: out[n] for n in names}
 
 
+def _solver_arg(text: str) -> tuple[int, int]:
+    """`--solver I,LS` -> (I, LS), two integers >= 1."""
+    import argparse
+
+    try:
+        it, ls = (int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected I,LS (two integers, e.g. 10,20)") from None
+    if it < 1 or ls < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: iterations must be >= 1")
+    return it, ls
+
+
 def add_protocol_args(p, sweep_help: str = "push sizes (m/s) for the robustness curve") -> None:
     """The evaluation-protocol flags shared by eval.sim2sim and eval.mjx_eval (one definition, so the two
     evaluators cannot drift apart): methods, corpus, sets, windows, pushes, early stop, baseline."""
@@ -141,3 +154,6 @@ def add_protocol_args(p, sweep_help: str = "push sizes (m/s) for the robustness 
     p.add_argument("--fall-seconds", type=float, default=2.0,
                    help="stop an episode after this long continuously not completed (inf: never)")
     p.add_argument("--baseline", default=None, help="method the relative changes refer to (default: first)")
+    p.add_argument("--solver", type=_solver_arg, default=(), metavar="I,LS",
+                   help="Newton iterations and line-search iterations of the simulator for every method "
+                        "(default: the model's 3,5, the training budget)")

@@ -257,9 +257,17 @@ def given_methods(args: argparse.Namespace) -> tuple[list[MethodSpec], str]:
         if args.rows is not None:
             raise SystemExit("error: --rows selects rows of --checkpoints; it does not combine with --method")
         with cli.bad_input(ValueError):
-            return [parse_method(m) for m in args.method], "command line"
-    methods = default_methods(args.checkpoints)
-    return select_rows(methods, args.rows, args.checkpoints) if methods else [], f"checkpoints in {args.checkpoints}"
+            methods, source = [parse_method(m) for m in args.method], "command line"
+    else:
+        methods = default_methods(args.checkpoints)
+        methods = select_rows(methods, args.rows, args.checkpoints) if methods else []
+        source = f"checkpoints in {args.checkpoints}"
+    return with_solver(methods, args.solver), source
+
+
+def with_solver(methods: Sequence[MethodSpec], solver) -> list[MethodSpec]:
+    """`--solver I,LS`: every method evaluated with that Newton budget (() leaves each method's own)."""
+    return [m.with_solver(solver) if solver else m for m in methods]
 
 
 def resolve_methods(args: argparse.Namespace, log=print) -> tuple[list[MethodSpec], str]:
@@ -270,8 +278,8 @@ def resolve_methods(args: argparse.Namespace, log=print) -> tuple[list[MethodSpe
         raise SystemExit(f"error: no tracker in {args.checkpoints}/tracker/policy.msgpack (--no-train)")
     log(f"no shipped checkpoints in {args.checkpoints}: training SMOKE checkpoints (tiny, barely trained; "
         f"the numbers below only exercise the pipeline)")
-    return train_smoke(args.runs, args.smoke_iterations, args.smoke_generator_steps, log), \
-        f"smoke checkpoints trained into {args.runs}"
+    return with_solver(train_smoke(args.runs, args.smoke_iterations, args.smoke_generator_steps, log),
+                       args.solver), f"smoke checkpoints trained into {args.runs}"
 
 
 def speed(methods: Sequence[MethodSpec], sets: dict, seconds: float, seed: int, log=print) -> list[dict]:

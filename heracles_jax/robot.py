@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import pathlib
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np
@@ -148,12 +149,26 @@ class RobotSpec:
         return q
 
 
-def load_mj_model(scene: bool = True) -> mujoco.MjModel:
-    """Compile the G1 (with floor and light when `scene`)."""
+def load_mj_model(scene: bool = True, solver: Sequence[int] = ()) -> mujoco.MjModel:
+    """Compile the G1 (with floor and light when `scene`). `solver` = (iterations, ls_iterations) overrides
+    the model file's Newton budget (3 / 5, chosen for training speed); () keeps it."""
     path = SCENE_XML if scene else ROBOT_XML
     if not path.exists():
         raise FileNotFoundError(f"G1 model not found: {path}")
-    return mujoco.MjModel.from_xml_path(str(path))
+    m = mujoco.MjModel.from_xml_path(str(path))
+    if solver:
+        it, ls = check_solver(solver)
+        m.opt.iterations, m.opt.ls_iterations = it, ls
+    return m
+
+
+def check_solver(solver: Sequence[int]) -> tuple[int, int]:
+    """(iterations, ls_iterations) as positive ints, or a ValueError naming what is wrong."""
+    vals = tuple(solver)
+    if len(vals) != 2 or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1
+                                 for v in vals):
+        raise ValueError(f"solver must be (iterations, ls_iterations), two integers >= 1; got {solver!r}")
+    return int(vals[0]), int(vals[1])
 
 
 def _id(m: mujoco.MjModel, obj: mujoco.mjtObj, name: str) -> int:
