@@ -35,7 +35,7 @@ from collections.abc import Sequence  # noqa: E402
 from typing import Any, NamedTuple  # noqa: E402
 
 from eval.policy import MethodSpec  # noqa: E402
-from eval.sets import ClipRef, PushConfig, add_protocol_args, stable_seed  # noqa: E402
+from eval.sets import ClipRef, PushConfig, add_protocol_args, solver_note, stable_seed  # noqa: E402
 from heracles_jax import cli, metrics  # noqa: E402
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -220,6 +220,7 @@ def _write(run: RunInfo, results: list[dict], names: list[str], baseline: str, t
     pushes = {str(p): sum(r["pushes"] for r in results if r["push"] == p and r["method"] == names[0])
               for p in sorted({j.push for j in jobs})}
     meta_info = dict(evaluator="mjx", impl=args.impl, num_envs=args.envs, corpus=corpus, methods_source=source,
+                     solver=list(args.solver),
                      seed=args.seed, sets={k: [c.name for c in v] for k, v in sets.items()},
                      push_sweep=list(sweep), push_repeats=args.push_repeats, push_interval_s=args.push_interval,
                      push_set=args.push_set, pushes_per_magnitude=pushes, fall_seconds=args.fall_seconds,
@@ -232,7 +233,8 @@ def _write(run: RunInfo, results: list[dict], names: list[str], baseline: str, t
               f"motions: {corpus}; seed {args.seed}; {len(jobs)} rollouts per method, {wall:.0f} s wall "
               f"(compile included). Early stop after {args.fall_seconds:g} s continuously not completed. "
               f"Pushes per magnitude ({names[0]}): "
-              + ", ".join(f"{p} m/s: {n}" for p, n in pushes.items()) + "." + partial + "\n")
+              + ", ".join(f"{p} m/s: {n}" for p, n in pushes.items()) + "." + solver_note(args.solver)
+              + partial + "\n")
     return report.write_all(args.out, results, list(names), baseline, meta_info, push_set=args.push_set,
                             header=header, speed=SPEED)
 

@@ -130,6 +130,11 @@ def _solver_arg(text: str) -> tuple[int, int]:
     return it, ls
 
 
+def solver_note(solver) -> str:
+    """The report header's note of a `--solver` budget ('' for the model's own)."""
+    return f" Newton solver: {solver[0]} iterations, {solver[1]} line-search (--solver)." if solver else ""
+
+
 def add_protocol_args(p, sweep_help: str = "push sizes (m/s) for the robustness curve") -> None:
     """The evaluation-protocol flags shared by eval.sim2sim and eval.mjx_eval (one definition, so the two
     evaluators cannot drift apart): methods, corpus, sets, windows, pushes, early stop, baseline."""

@@ -42,7 +42,7 @@ from collections.abc import Sequence  # noqa: E402
 from eval import parallel, trajectories  # noqa: E402
 from eval.policy import ONNX_PREFIX, MethodSpec, generator_file, is_onnx, parse_method, tracker_file  # noqa: E402
 from eval.rollout import RolloutConfig  # noqa: E402
-from eval.sets import PushConfig, add_protocol_args, build_sets, stable_seed  # noqa: E402
+from eval.sets import PushConfig, add_protocol_args, build_sets, solver_note, stable_seed  # noqa: E402
 from heracles_jax import cli  # noqa: E402
 from heracles_jax.generator import io as generator_io  # noqa: E402
 
@@ -344,6 +344,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from eval import report
 
     meta_info = dict(corpus=corpus, methods_source=source, seed=args.seed, workers=args.workers,
+                     solver=list(args.solver),
                      sets={k: [c.name for c in v] for k, v in sets.items()}, push_sweep=list(args.push_sweep),
                      push_interval_s=args.push_interval, push_set=args.push_set,
                      fall_seconds=args.fall_seconds,
@@ -353,7 +354,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     header = (f"# Sim-to-sim evaluation (CPU MuJoCo)\n\nMethods from {source}; motions: {corpus}; seed "
               f"{args.seed}; {len(jobs)} rollouts, {motion_s:.0f} s of motion, {wall:.0f} s wall on "
               f"{args.workers} worker(s). Early stop after {args.fall_seconds:g} s continuously not "
-              "completed.\n")
+              "completed." + solver_note(args.solver) + "\n")
     paths = report.write_all(out, results, [m.name for m in methods], baseline, meta_info, args.push_set,
                              header)
     if args.record:
