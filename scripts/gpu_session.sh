@@ -23,8 +23,8 @@
 #   FID_ARGS   arguments of `eval.plan_fidelity` for the fidelity stage
 #   MJX_CKPTS / MJX_ROWS  the checkpoints folder and its rows (';'-separated) of the mjx-push stage (default:
 #              checkpoints, "iFSQ;Heracles gated;Heracles"); MJX_LIMIT caps its seconds, MJX_ENVS its batch,
-#              MJX_IMPL its impl; mjx-push-bg runs it in the background beside later stages with MJX_MEM of the
-#              GPU memory (default 0.25)
+#              MJX_IMPL its impl, MJX_SOLVERS its Newton budgets ("model 10,20": one run each); mjx-push-bg
+#              runs it in the background beside later stages with MJX_MEM of the GPU memory (default 0.25)
 #   FID        0: gen-bg runs skip their fidelity tables
 #   BASELINES  the baseline stage's policies (Tab. 4: mlp transformer vqvae ifsq_bm ifsq_h), trained from scratch
 #              side by side into $HJ/tracker_<name> for BASE_ITERS iterations (default 643 = 253 M steps) or the
@@ -74,13 +74,23 @@ pack() {
 mjx_push() {  # $1: seconds. Issue #16: CR vs push size (full set, PUSH_REPEATS direction draws per window and
   # size) of the MJX_ROWS of MJX_CKPTS (default: iFSQ, Heracles gated and always-on Heracles of checkpoints/),
   # plus the unpushed full and fall-and-recovery rows for the CPU-vs-MJX agreement
-  local ml=$1 rows=()
+  # (MJX_SOLVERS: one run per entry, "model" = the model's Newton budget or I,LS = `--solver I,LS`, into
+  # mjx_push/ and mjx_push_sI_LS/, the call's seconds split evenly between them)
+  local ml=$1 rows=() solvers=() t0 n k=0
   [ -n "${MJX_LIMIT:-}" ] && [ "$MJX_LIMIT" -lt "$ml" ] && ml=$MJX_LIMIT
   IFS=';' read -r -a rows <<< "${MJX_ROWS:-iFSQ;Heracles gated;Heracles}"
-  timeout "$ml" python3 -m eval.mjx_eval --checkpoints "${MJX_CKPTS:-checkpoints}" --rows "${rows[@]}" \
-    --motions data_cache/test_real.npz --impl "${MJX_IMPL:-${IMPL:-warp}}" --envs "${MJX_ENVS:-16384}" \
-    --sets full fall_recovery --push-sweep 0 0.25 0.5 0.75 1 1.25 1.5 1.75 2 --push-repeats "${PUSH_REPEATS:-16}" \
-    --out "$R/mjx_push" > "$R/mjx_push.log" 2>&1
+  read -r -a solvers <<< "${MJX_SOLVERS:-model}"
+  t0=$(date +%s); n=${#solvers[@]}
+  for sv in "${solvers[@]}"; do
+    local lim=$(( (ml - ($(date +%s) - t0)) / (n - k) )) out=mjx_push extra=()
+    k=$((k + 1))
+    [ "$sv" != model ] && { out="mjx_push_s${sv/,/_}"; extra=(--solver "$sv"); }
+    timeout "$lim" python3 -m eval.mjx_eval --checkpoints "${MJX_CKPTS:-checkpoints}" --rows "${rows[@]}" \
+      --motions data_cache/test_real.npz --impl "${MJX_IMPL:-${IMPL:-warp}}" --envs "${MJX_ENVS:-16384}" \
+      --sets full fall_recovery --push-sweep 0 0.25 0.5 0.75 1 1.25 1.5 1.75 2 --push-repeats "${PUSH_REPEATS:-16}" \
+      "${extra[@]+"${extra[@]}"}" --out "$R/$out" > "$R/$out.log" 2>&1
+    echo "mjx-push $sv: rc=$? ($out)"; tail -n 4 "$R/$out.log"
+  done
 }
 trap pack EXIT
 for stage in ${STAGES:-tracker}; do
