@@ -265,9 +265,10 @@ def test_recorded_paths_are_relative_below_the_working_directory(tmp_path, monke
     assert b.cfg.motions == (str(outside),)
 
 
-def test_joint_pos_reward_flag(tmp_path, monkeypatch):
-    # --joint-pos-reward W[,SIGMA] lands in env.reward for a new run and for --continue (the learner state does
-    # not depend on it), is refused with --resume, and a bad value is one clear error
+def test_joint_pos_reward_and_solver_flags(tmp_path, monkeypatch):
+    # --joint-pos-reward W[,SIGMA] lands in env.reward and --solver I,LS in env.solver, for a new run and for
+    # --continue (the learner state depends on neither), both are refused with --resume, a bad value is one
+    # clear error
     monkeypatch.setattr(tracker, "build", _toy_build)
     a = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "1", "--joint-pos-reward", "0.5,0.8",
                        "--out", str(tmp_path / "src")])
@@ -275,14 +276,18 @@ def test_joint_pos_reward_flag(tmp_path, monkeypatch):
     plain = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "1", "--out", str(tmp_path / "p")])
     assert plain.cfg.env.reward.joint_pos == 0.0
     tracker.train(plain.cfg, plain.out, quiet=True)
-    b = tracker.parse(["--continue", str(plain.out), "--joint-pos-reward", "1", "--iterations", "2",
-                       "--out", str(tmp_path / "next")])
+    b = tracker.parse(["--continue", str(plain.out), "--joint-pos-reward", "1", "--solver", "10,20",
+                       "--iterations", "2", "--out", str(tmp_path / "next")])
     assert (b.cfg.env.reward.joint_pos, b.cfg.env.reward.joint_pos_sigma) == (1.0, 1.0)
+    assert b.cfg.env.solver == (10, 20)  # the training physics' Newton budget: not the learner's shape either
     ts = tracker.train(b.cfg, b.out, quiet=True, continue_from=b.continue_from)
     assert int(ts.iteration) == 2
-    assert json.loads((b.out / "config.json").read_text())["env"]["reward"]["joint_pos"] == 1.0
-    for bad in ("x", "1,0", "-1", "1,2,3"):
+    conf = json.loads((b.out / "config.json").read_text())["env"]
+    assert conf["reward"]["joint_pos"] == 1.0 and conf["solver"] == [10, 20]
+    for flag, bad in [("--joint-pos-reward", v) for v in ("x", "1,0", "-1", "1,2,3")] + \
+            [("--solver", v) for v in ("10", "10,0", "a,b")]:
         with pytest.raises(SystemExit):
-            tracker.parse(["--joint-pos-reward", bad])
-    with pytest.raises(SystemExit):
-        tracker.parse(["--resume", str(plain.out), "--joint-pos-reward", "1"])
+            tracker.parse([flag, bad])
+    for flag, val in (("--joint-pos-reward", "1"), ("--solver", "10,20")):
+        with pytest.raises(SystemExit):
+            tracker.parse(["--resume", str(plain.out), flag, val])

@@ -13,24 +13,22 @@ evaluator loads).
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import json
 import pathlib
 import shutil
 import sys
 import time
 from collections.abc import Sequence
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import numpy as np
 
 from envs.generated import make_env
 from heracles_jax import checkpoint, cli, motion, networks, runlog, tree_file
-from heracles_jax.generator import loop
 from heracles_jax.motion import load_motions
-from train import ppo
+from train import ppo, tracker_args
+from train.tracker_args import Args  # noqa: F401 (parse's result)
 from train.tracker_config import TrackerConfig, config_from_dict  # noqa: F401 (the CLI's config)
 from train.tracker_policies import POLICIES, PolicyPreset, code_usage_fn, make_aux_loss  # noqa: F401
 
@@ -197,7 +195,8 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
           + (f" generator={cfg.generator.path} fraction={cfg.generator.fraction}"
              + (f" gate={cfg.generator.gate}" if cfg.generator.gate else "") if cfg.generator.enabled else "")
           + (f" joint_pos_reward={cfg.env.reward.joint_pos},{cfg.env.reward.joint_pos_sigma}"
-             if cfg.env.reward.joint_pos else ""))
+             if cfg.env.reward.joint_pos else "")
+          + (f" solver={cfg.env.solver[0]},{cfg.env.solver[1]}" if cfg.env.solver else ""))
     for it in range(start, cfg.iterations):
         ts, m = iteration_fn(ts)
         done = it + 1
@@ -243,161 +242,9 @@ def _logged_env_steps(log: runlog.CsvLog, start: int, steps_per_it: int) -> int:
     return start * steps_per_it
 
 
-class Args(NamedTuple):
-    cfg: TrackerConfig
-    out: pathlib.Path
-    resume: bool
-    overwrite: bool
-    time_limit: float | None
-    continue_from: pathlib.Path | None = None
-
-
-def _config_of_run(p: argparse.ArgumentParser, flag: str, folder: pathlib.Path) -> TrackerConfig:
-    path = folder / "config.json"
-    if not path.exists():
-        p.error(f"{flag} {folder}: no config.json there")
-    try:
-        return config_from_dict(json.loads(path.read_text()))
-    except (ValueError, TypeError) as e:
-        p.error(f"{flag} {folder}: {path} is not a tracker config ({e})")
-
-
 def parse(argv: list[str] | None = None) -> Args:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--preset", default=None, choices=["smoke", "gpu", "paper"], help="default smoke")
-    p.add_argument("--policy", default=None, choices=list(POLICIES),
-                   help="default ifsq; the baselines of the paper's Tab. 4: mlp, transformer, vqvae (BM "
-                        "observations), ifsq_bm (BM + height), ifsq_h (proposed + height)")
-    p.add_argument("--motions", nargs="*", default=None,
-                   help="motion files/folders or a library cache (with --continue: the same clips, e.g. elsewhere)")
-    p.add_argument("--envs", type=int, default=None)
-    p.add_argument("--iterations", type=int, default=None, help="PPO iterations (each envs × 24 env steps)")
-    p.add_argument("--steps", type=int, default=None, help="env steps instead of --iterations")
-    p.add_argument("--impl", choices=["jax", "warp"], default=None)
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--critic-lr-fixed", action="store_true",
-                   help="critic lr not scaled by the KL factor (ppo.critic_lr_follows_kl=False; also with --continue)")
-    p.add_argument("--dtype", choices=["float32", "bfloat16"], default=None,
-                   help="matmul dtype of the networks (params stay float32; also with --continue)")
-    p.add_argument("--joint-pos-reward", default=None, metavar="W[,SIGMA]",
-                   help="add the joint-position term W·exp(-|q - q_ref|^2/SIGMA^2) to the reward (not in the paper's "
-                        "Tab. 1a; SIGMA default 1 rad; W 0 = off; also with --continue)")
-    p.add_argument("--checkpoint-every", type=int, default=None)
-    p.add_argument("--out", default="runs/tracker")
-    p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR (its config.json)")
-    p.add_argument("--continue", dest="cont", default=None, metavar="DIR",
-                   help="continue the learner state in DIR (e.g. checkpoints/tracker: params, optimizers, "
-                        "normalizer, sampler, RNG, iteration; fresh envs) into --out, with DIR's config")
-    p.add_argument("--generator", default=None, metavar="DIR",
-                   help="fine-tune with the generator in the loop: a generator run folder (or generator.msgpack) "
-                        "whose plans feed the reference window of --generator-fraction of the envs (rewards "
-                        "still compare with the motion library; also with --continue)")
-    p.add_argument("--generator-fraction", type=float, default=None, metavar="F",
-                   help="share of the envs fed by the generator (default 0.25)")
-    p.add_argument("--generator-sampler", default=None, metavar="K=V,...",
-                   help="override the generator's sampler, e.g. t_start=0.3,noise_scale=0 (SamplerConfig fields)")
-    p.add_argument("--generator-gate", default=None, metavar="H,TILT",
-                   help="plans only for generator-fed envs off the reference (root height error > H m or root "
-                        "angle > TILT rad), as the gated Heracles loop (e.g. 0.1,0.3); 'off' = always replan")
-    p.add_argument("--overwrite", action="store_true", help="start over in an --out that holds a run")
-    p.add_argument("--time-limit", type=float, default=None, metavar="S",
-                   help="stop (with a checkpoint) after the first iteration that ends S seconds after the start "
-                        "(building and compiling count: a wall-clock budget)")
-    a = p.parse_args(argv)
-    if a.time_limit is not None and a.time_limit < 0:
-        p.error(f"--time-limit must be >= 0 seconds, got {a.time_limit}")
-    if a.resume and a.cont:
-        p.error("--resume and --continue exclude each other (exact resume vs. learner state with fresh envs)")
-    src = a.resume or a.cont
-    if src:
-        fixed = ("preset", "policy", "seed") + (("motions", "envs", "dtype") if a.resume else ())
-        given = [f"--{k}" for k in fixed if getattr(a, k) is not None]
-        if given:
-            p.error(f"{'--resume' if a.resume else '--continue'} takes its config from {src}/config.json; "
-                    f"{', '.join(given)} cannot change it")
-        cfg = _config_of_run(p, "--resume" if a.resume else "--continue", pathlib.Path(src))
-        out = pathlib.Path(a.resume) if a.resume else pathlib.Path(a.out)
-        if a.impl:  # physics backend only: same learner, same observations
-            cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, impl=a.impl))
-        if a.cont and a.envs:  # the learner state has no per-env leaf
-            cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_envs=a.envs))
-        if a.cont and a.dtype:  # arithmetic only: same parameters
-            cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, dtype=a.dtype))
-    else:
-        out = pathlib.Path(a.out)
-        cfg = TrackerConfig.preset_config(a.preset or "smoke", a.policy or "ifsq")
-        if a.envs:
-            cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_envs=a.envs))
-        if a.impl:
-            cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, impl=a.impl))
-        if a.seed is not None:
-            cfg = dataclasses.replace(cfg, seed=a.seed)
-        if a.dtype:
-            cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, dtype=a.dtype))
-    if a.motions:  # a new run's corpus, or --continue's at another path (checked clip for clip when it loads)
-        cfg = dataclasses.replace(cfg, motions=tuple(cli.portable_path(m) for m in a.motions))
-    if a.checkpoint_every:
-        cfg = dataclasses.replace(cfg, checkpoint_every=a.checkpoint_every)
-    cfg = _with_generator_args(p, a, cfg)
-    if a.joint_pos_reward is not None:
-        cfg = _with_joint_pos_reward(p, a, cfg)
-    if a.critic_lr_fixed and not a.resume:
-        cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, critic_lr_follows_kl=False))
-    if a.iterations is not None or a.steps is not None:
-        n = a.iterations if a.iterations is not None else -(-a.steps // (cfg.ppo.num_envs * cfg.ppo.rollout_len))
-        cfg = dataclasses.replace(cfg, iterations=n)
-    return Args(cfg, out, a.resume is not None, a.overwrite, a.time_limit,
-                pathlib.Path(a.cont) if a.cont else None)
-
-
-def _with_joint_pos_reward(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
-    """`cfg` with --joint-pos-reward W[,SIGMA] in env.reward (rewards.RewardConfig.joint_pos)."""
-    if a.resume:
-        p.error(f"--resume takes its config from {a.resume}/config.json; --joint-pos-reward cannot change it "
-                "(use --continue)")
-    parts = [x.strip() for x in a.joint_pos_reward.split(",")]
-    try:
-        if not 1 <= len(parts) <= 2:
-            raise ValueError("expected W or W,SIGMA")
-        w, sigma = float(parts[0]), float(parts[1]) if len(parts) == 2 else cfg.env.reward.joint_pos_sigma
-        reward = dataclasses.replace(cfg.env.reward, joint_pos=w, joint_pos_sigma=sigma)
-    except ValueError as e:
-        p.error(f"--joint-pos-reward {a.joint_pos_reward!r}: {e}")
-    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, reward=reward))
-
-
-def _with_generator_args(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
-    """`cfg` with the --generator* options applied (a run's config may carry a generator already)."""
-    given = [f for f in ("generator", "generator_fraction", "generator_sampler", "generator_gate")
-             if getattr(a, f) is not None]
-    if not given:
-        return cfg
-    if a.resume:
-        p.error(f"--resume takes its config from {a.resume}/config.json; "
-                f"{', '.join('--' + f.replace('_', '-') for f in given)} cannot change it (use --continue)")
-    g = cfg.generator
-    path = cli.portable_path(a.generator) if a.generator else g.path
-    if not path:
-        p.error("--generator-fraction / --generator-sampler / --generator-gate need --generator DIR")
-    try:
-        sampler = tuple(loop.sampler_overrides(a.generator_sampler).items()) if a.generator_sampler is not None \
-            else g.sampler
-        gate = g.gate if a.generator_gate is None else _gate(a.generator_gate)
-        g = dataclasses.replace(g, path=path, sampler=sampler, gate=gate,
-                                fraction=g.fraction if a.generator_fraction is None else a.generator_fraction)
-    except ValueError as e:
-        p.error(str(e))
-    return dataclasses.replace(cfg, generator=g)
-
-
-def _gate(text: str) -> tuple[float, ...]:
-    """`--generator-gate` 'H,TILT' -> (H, TILT); 'off' -> ()."""
-    if text.strip().lower() == "off":
-        return ()
-    try:
-        return tuple(float(x) for x in text.split(","))
-    except ValueError:
-        raise ValueError(f"--generator-gate {text!r}: expected H,TILT (metres, radians) or 'off'") from None
+    """The flags of `python -m train.tracker` (train.tracker_args.parse, with this module's usage text)."""
+    return tracker_args.parse(argv, __doc__)
 
 
 def main(argv: list[str] | None = None) -> None:
