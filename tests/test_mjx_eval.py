@@ -121,13 +121,12 @@ def test_push_repeats_draw_new_directions(tracker_runs, sets):
 def test_report_after_each_method(tracker_runs, sets, tmp_path):
     """A run cut short keeps what it finished: the report of the first of two methods says it is partial;
     the full one has both rows and no such note."""
-    import argparse
     import json
 
     jobs, mjx, _ = tracker_runs
-    args = argparse.Namespace(impl="jax", envs=len(jobs), seed=0, push_repeats=PUSH_REPEATS, push_interval=1.0,
-                              push_set="full", fall_seconds=0.5, max_seconds=20.0, hold_seconds=0.0,
-                              out=str(tmp_path))
+    args = mjx_eval.build_parser().parse_args(
+        ["--envs", str(len(jobs)), "--push-repeats", str(PUSH_REPEATS), "--push-interval", "1.0",
+         "--fall-seconds", "0.5", "--hold-seconds", "0.0", "--out", str(tmp_path)])
     methods = [MethodSpec("a", TRACKER), MethodSpec("b", TRACKER)]
     run = mjx_eval.RunInfo(args, jobs, sets, "test", "synthetic", methods, 0.0, (PUSH,))
     mjx = [{k: v for k, v in r.items() if k != "errors"} for r in mjx]
