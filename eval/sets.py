@@ -118,16 +118,15 @@ def build_sets(lib: MotionLibrary, meta: LibraryMeta, names: Sequence[str] = SET
 
 
 def _solver_arg(text: str) -> tuple[int, int]:
-    """`--solver I,LS` -> (I, LS), two integers >= 1."""
+    """`--solver I,LS` -> (I, LS) (robot.parse_solver), as an argparse type."""
     import argparse
 
+    from heracles_jax import robot
+
     try:
-        it, ls = (int(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected I,LS (two integers, e.g. 10,20)") from None
-    if it < 1 or ls < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: iterations must be >= 1")
-    return it, ls
+        return robot.parse_solver(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def solver_note(solver) -> str:

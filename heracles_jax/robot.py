@@ -171,6 +171,15 @@ def check_solver(solver: Sequence[int]) -> tuple[int, int]:
     return int(vals[0]), int(vals[1])
 
 
+def parse_solver(text: str) -> tuple[int, int]:
+    """`I,LS` (the `--solver` flag of the trainers and evaluators) -> check_solver's (iterations, ls_iterations)."""
+    try:
+        vals = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise ValueError(f"{text!r}: expected I,LS, two integers (e.g. 10,20)") from None
+    return check_solver(vals)
+
+
 def _id(m: mujoco.MjModel, obj: mujoco.mjtObj, name: str) -> int:
     i = mujoco.mj_name2id(m, obj, name)
     if i < 0:

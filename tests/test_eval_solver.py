@@ -23,6 +23,10 @@ def test_load_mj_model_sets_the_newton_budget():
     for bad in [(10,), (0, 5), (3.5, 5), (True, 5)]:
         with pytest.raises(ValueError, match="two integers >= 1"):
             robot.load_mj_model(solver=bad)
+    assert robot.parse_solver("10,20") == (10, 20)  # the --solver text of the trainers and evaluators
+    for bad, msg in (("10", "two integers >= 1"), ("10,0", "two integers >= 1"), ("a,b", "expected I,LS")):
+        with pytest.raises(ValueError, match=msg):
+            robot.parse_solver(bad)
 
 
 def test_solver_reaches_both_evaluators_simulators(tracker_path):

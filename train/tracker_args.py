@@ -153,9 +153,9 @@ def _with_solver(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: Tracker
     if a.resume:
         p.error(f"--resume takes its config from {a.resume}/config.json; --solver cannot change it (use --continue)")
     try:
-        solver = robot.check_solver(tuple(int(x) for x in a.solver.split(",")))
+        solver = robot.parse_solver(a.solver)
     except ValueError as e:
-        p.error(f"--solver {a.solver!r}: expected I,LS, two integers >= 1 ({e})")
+        p.error(f"--solver: {e}")
     return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, solver=solver))
 
 
