@@ -397,11 +397,30 @@ def test_two_devices_match_one_device_and_learn():
     assert out["score_first"] < RANDOM_SCORE_MAX and out["score_last"] > SOLVED_SCORE, out
 
 
-def test_phases_compose_to_one_iteration():
-    # make bench times the iteration as two programs (rollout, update): they must compute the same thing
+@pytest.fixture(scope="module")
+def phase_fns():
     env = PointMassEnv(PointMassConfig(num_envs=CFG.num_envs))
-    init_fn, it_fn, phases = ppo.make_train_fns(env, ToyActor(), ToyCritic(), CFG, sampler_cfg=SAMPLER,
-                                                phases=True)
+    return ppo.make_train_fns(env, ToyActor(), ToyCritic(), CFG, sampler_cfg=SAMPLER, phases=True)
+
+
+def test_sgd_cost_counts_forward_and_backward_of_both_nets(phase_fns):
+    # make bench's roofline: XLA's FLOPs of one SGD step against the dense layers' analytic count. A
+    # forward pass is 2·in·out per layer and sample, forward + backward about 3× that (the first layer
+    # computes no input gradient); a step without the backward pass would come out near 1/3.
+    init_fn, _, phases = phase_fns
+    ts = init_fn(jax.random.PRNGKey(0))
+    cost = phases["sgd_cost"](ts)
+    macs = sum(k.shape[0] * k.shape[1] for params in (ts.actor_params, ts.critic_params)
+               for k in jax.tree.leaves(params) if k.ndim == 2)
+    assert cost["samples"] == CFG.num_envs * CFG.rollout_len // CFG.num_minibatches
+    assert cost["steps_per_iteration"] == CFG.num_epochs * CFG.num_minibatches
+    ratio = cost["flops"] / cost["samples"] / (6 * macs)
+    assert 0.85 < ratio < 1.3, (ratio, cost, macs)
+
+
+def test_phases_compose_to_one_iteration(phase_fns):
+    # make bench times the iteration as two programs (rollout, update): they must compute the same thing
+    init_fn, it_fn, phases = phase_fns
     ts = init_fn(jax.random.PRNGKey(3))
     ts_b, traj, boot = phases["rollout"](ts)
     split, m_split = phases["update"](ts_b, traj, boot)

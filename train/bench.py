@@ -12,6 +12,9 @@ normalization), sgd (the rest of the update: num_epochs × num_minibatches steps
 updates, metrics; = update − advantages), logging (the host copy of the metrics and the iFSQ code
 statistics, as `train.tracker` does every log_every iterations, per iteration at log_every = 10). The
 fused iteration that training runs is timed on its own (`iteration_s`); env_steps_per_s comes from it.
+The update's arithmetic is XLA's cost analysis of one compiled SGD step (`sgd_flops_per_sample_step`,
+`sgd_flops_per_iteration`, per device) and `sgd_tflops_per_s` the rate the timed sgd phase reached: compare
+it with the card's dense peak (TF32 / bf16) to see how much faster the update can get without doing less.
 """
 
 from __future__ import annotations
@@ -80,6 +83,7 @@ def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "flo
     iteration_s = (time.perf_counter() - t0) / iterations
     ts = state["ts"]
     phase_s = _phase_seconds(phase_fns[0], ts, m, usage, log_every) if phases else {}
+    sgd = _sgd_roofline(phase_fns[0]["sgd_cost"](ts), phase_s.get("sgd")) if phases else {}
     steps = cfg.ppo.num_envs * cfg.ppo.rollout_len
     return dict(what="train", impl=impl, envs=num_envs, preset=preset, dtype=dtype,
                 encoder_precision=encoder_precision, init_policy=init_policy,
@@ -88,7 +92,19 @@ def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "flo
                 rollout_len=cfg.ppo.rollout_len, epochs=cfg.ppo.num_epochs, minibatches=cfg.ppo.num_minibatches,
                 env_steps_per_s=steps / iteration_s, iteration_s=iteration_s, compile_s=compile_s,
                 phase_s=phase_s, phase_fraction={k: v / sum(phase_s.values()) for k, v in phase_s.items()},
+                **sgd,
                 nonfinite=float(m["env/nonfinite"]))
+
+
+def _sgd_roofline(cost: dict, sgd_s: float | None) -> dict:
+    """The update's arithmetic (XLA's count of one SGD step, ppo phases' 'sgd_cost') per sample and per
+    iteration, and the rate the timed sgd phase achieved: how far it is from the card's peak."""
+    per_iter = cost["flops"] * cost["steps_per_iteration"]
+    out = {"sgd_flops_per_sample_step": cost["flops"] / cost["samples"], "sgd_flops_per_iteration": per_iter,
+           "sgd_bytes_per_sample_step": cost["bytes_accessed"] / cost["samples"]}
+    if sgd_s:
+        out["sgd_tflops_per_s"] = per_iter / sgd_s / 1e12
+    return out
 
 
 def _phase_seconds(phases: dict, ts: Any, m: dict, usage: Callable | None, log_every: int) -> dict[str, float]:

@@ -82,7 +82,7 @@ from train.ppo_math import (  # noqa: F401  (re-exported: the public PPO API liv
     gaussian_log_prob,
     ppo_losses,
 )
-from train.ppo_phases import AXIS, Parts, TrainState, advantages, iteration, rollout
+from train.ppo_phases import AXIS, Parts, TrainState, advantages, iteration, minibatch_step, rollout
 from train.ppo_phases import after_rollout as _after_rollout
 
 # ----------------------------------------------------------------------------------------------------
@@ -251,7 +251,8 @@ def make_train_fns(
     phases=True also returns the iteration split into separately jitted phases for profiling (`make bench`):
     {'rollout': ts -> (ts, traj, bootstrap), 'update': (ts, traj, bootstrap) -> (ts, metrics)}; the two
     compose to exactly one iteration (same keys, same result), without donation. 'advantages' (same
-    inputs as 'update' -> the flat SGD samples) is the GAE part of 'update' alone.
+    inputs as 'update' -> the flat SGD samples) is the GAE part of 'update' alone. 'sgd_cost' (ts -> dict)
+    is XLA's FLOP and byte count of one compiled SGD step, per device (`make bench`'s roofline).
     """
     sampler_cfg = sampler_lib.SamplerConfig() if sampler_cfg is None else sampler_cfg
     mesh = make_mesh(devices)
@@ -311,4 +312,18 @@ def _phase_fns(p: Parts, specs: TrainState, shard: Callable, env_params: Any) ->
     roll_j = jax.jit(shard(roll, (specs, P()), (specs, traj_spec, boot_spec)))
     update_j = jax.jit(shard(update, (specs, traj_spec, boot_spec), (specs, P())))
     adv_j = jax.jit(shard(adv, (specs, traj_spec, boot_spec), P(AXIS)))
-    return {"rollout": lambda ts: roll_j(ts, env_params), "update": update_j, "advantages": adv_j}
+    step_j = jax.jit(shard(lambda c, mb: minibatch_step(p, c, mb), (P(), P(AXIS)), (P(), P())))
+
+    def sgd_cost(ts: TrainState) -> dict[str, float]:
+        """XLA's cost analysis of one compiled SGD step (forward + backward of actor and critic on one
+        minibatch, both Adam updates), on one device; nothing runs (shapes only)."""
+        data = jax.eval_shape(adv_j, *jax.eval_shape(roll_j, ts, env_params))
+        mb = jax.tree.map(lambda x: jax.ShapeDtypeStruct((p.mb_size * p.n_dev,) + x.shape[1:], x.dtype), data)
+        carry = (ts.actor_params, ts.critic_params, ts.actor_opt_state, ts.critic_opt_state, ts.lr_factor)
+        cost = step_j.lower(carry, mb).compile().cost_analysis()
+        cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+        return {"flops": float(cost["flops"]), "bytes_accessed": float(cost.get("bytes accessed", 0.0)),
+                "samples": p.mb_size, "steps_per_iteration": p.cfg.num_epochs * p.cfg.num_minibatches}
+
+    return {"rollout": lambda ts: roll_j(ts, env_params), "update": update_j, "advantages": adv_j,
+            "sgd_cost": sgd_cost}
