@@ -6,7 +6,8 @@
     state = env.step(state, action, bin_probs, params)   # auto-resets finished envs at bins ~ bin_probs
 
 Every leaf of `State` has leading dim num_envs. `info` carries what the adaptive sampler reads:
-'start_bin' (the running episode's bin) and, valid where `done`, 'episode_bin', 'episode_score' (mean per-
+'start_bin' (the running episode's bin), 'step_bin' (the bin of the frame each env reached this step, before
+any auto-reset: where a failure happened) and, valid where `done`, 'episode_bin', 'episode_score' (mean per-
 step tracking score s_t ∈ [0, 1]) and 'episode_length'. A non-finite or exploding physics state ends that
 env's episode as a failure, resets it and is counted in metrics['nonfinite'].
 
@@ -279,7 +280,7 @@ class TrackingEnv:
         `step` computes the kinematics, as every physics step does before integrating."""
         lib = params.lib
         idx = jnp.asarray(frame_idx, jnp.int32)
-        b = jnp.searchsorted(lib.bin_start, idx, side="right").astype(jnp.int32) - 1
+        b = mlib.bin_of_frame(lib, idx)
         keys = jax.vmap(lambda k: list(jax.random.split(k, 5))[1:])(jax.random.split(key, self.num_envs))
         data, obs, info = jax.vmap(self._start_at, in_axes=(0, 0, 0, 0, None))(
             keys, self._blank_batch(forward=False), b, idx, lib)
@@ -289,7 +290,7 @@ class TrackingEnv:
         n = self.num_envs
         zeros = jnp.zeros(n)
         info.update(episode_bin=info["start_bin"], episode_score=zeros, episode_length=jnp.zeros(n, jnp.int32),
-                    push_kick=jnp.zeros((n, 6)))
+                    push_kick=jnp.zeros((n, 6)), step_bin=info["start_bin"])
         met = self._empty_metrics(n)
         return State(data=data, obs=obs, reward=zeros, done=zeros, truncation=zeros, metrics=met, info=info)
 
@@ -314,7 +315,7 @@ class TrackingEnv:
         n = action.shape[0]
         kick = jnp.zeros((n, 6)) if kick is None else jnp.asarray(kick, jnp.float32)
         info = {k: v for k, v in state.info.items() if k not in ("episode_bin", "episode_score", "episode_length",
-                                                                "push_kick")}
+                                                                "push_kick", "step_bin")}
         data, obs, reward, done, trunc, met, info = jax.vmap(self._step_one, in_axes=(0, 0, 0, None, 0))(
             state.data, info, action, lib, kick
         )
@@ -324,6 +325,7 @@ class TrackingEnv:
         ep_len = info["steps"]
         ep_bin = info["start_bin"]
         ep_score = info["score_sum"] / jnp.maximum(ep_len, 1)
+        step_bin = mlib.bin_of_frame(lib, info["frame"])
         kick = info.pop("push_kick")
         keys = jax.vmap(lambda k: jax.random.split(k)[1])(info["rng"])
         r_data, r_obs, r_info = jax.vmap(self._reset_one, in_axes=(0, 0, None, None))(keys, data, bin_probs, lib)
@@ -333,7 +335,8 @@ class TrackingEnv:
                             ctrl=sel(r_data.ctrl, data.ctrl))
         obs = jax.tree.map(sel, r_obs, obs)
         info = jax.tree.map(sel, r_info, info)
-        info.update(episode_bin=ep_bin, episode_score=ep_score, episode_length=ep_len, push_kick=kick)
+        info.update(episode_bin=ep_bin, episode_score=ep_score, episode_length=ep_len, push_kick=kick,
+                    step_bin=step_bin)
         return State(data=data, obs=obs, reward=reward, done=done, truncation=trunc, metrics=met, info=info)
 
     def set_reference_buffer(self, state: State, frames: dict[str, jax.Array]) -> State:

@@ -20,6 +20,14 @@ d = 1 − mean per-step tracking score. Once per training iteration:
   boundary between two clips, which are only adjacent by concatenation. Normalising by the valid weight
   sum makes F̃ a weighted average, so bins at clip ends are not under-weighted.
 
+Failure difficulty (`difficulty="failure"`, not the paper's; BeyondMimic's adaptive sampler also counts
+failures where they happen): instead of 1 − mean score charged to the START bin, each bin's d̄_b is its
+failure hazard over one bin's worth of steps, d̄_b = min(1, H·failures_b / visits_b), from every env step of
+the iteration (visits_b: env steps spent in bin b; failures_b: terminations, not truncations, in b;
+H = `failure_horizon` steps, 50 = one 1 s bin at 50 Hz). A tracker whose score sits near 0.5 everywhere
+makes the paper's d nearly flat (measured on the shipped tracker: its P is within 0.57–1.35× uniform),
+while terminations concentrate on the hard segments. Eq. 16–18 (EMA, cap, kernel, η) are unchanged.
+
 Multi-device: with `axis_name`, update() sums the per-bin statistics across devices (psum), so the
 replicated state stays identical on every device.
 """
@@ -33,11 +41,16 @@ import jax.numpy as jnp
 from flax import struct
 
 
+DIFFICULTIES = ("score", "failure")
+
+
 @dataclasses.dataclass(frozen=True)
 class SamplerConfig:
     """alpha: EMA rate (Eq. 16); cap: c (Eq. 17); kernel_decay: λ; kernel_radius: R (bins);
     kernel_mode: 'forward' | 'symmetric'; eta: η (Eq. 18); warmup_iterations: uniform updates first;
-    init_difficulty: F of never-observed bins; init_from_first: first observation sets F; top_k: logging.
+    init_difficulty: F of never-observed bins; init_from_first: first observation sets F; top_k: logging;
+    difficulty: 'score' (the paper's d = 1 − mean score) | 'failure' (hazard, module docstring), with
+    failure_horizon H steps.
     """
 
     alpha: float = 0.1
@@ -50,8 +63,14 @@ class SamplerConfig:
     init_difficulty: float = 1.0
     init_from_first: bool = True
     top_k: int = 5
+    difficulty: str = "score"
+    failure_horizon: float = 50.0
 
     def __post_init__(self) -> None:
+        if self.difficulty not in DIFFICULTIES:
+            raise ValueError(f"difficulty must be one of {DIFFICULTIES}, got {self.difficulty!r}")
+        if self.failure_horizon <= 0:
+            raise ValueError(f"failure_horizon must be > 0 steps, got {self.failure_horizon}")
         if self.kernel_mode not in ("forward", "symmetric"):
             raise ValueError(f"kernel_mode must be 'forward' or 'symmetric', got {self.kernel_mode!r}")
         if not 0.0 < self.alpha <= 1.0:
@@ -76,7 +95,8 @@ class SamplerConfig:
 
 @struct.dataclass
 class SamplerState:
-    """difficulty F (B,) f32; counts (B,) int32 ended episodes seen per bin; iteration () int32 updates
+    """difficulty F (B,) f32; counts (B,) int32 observations per bin (ended episodes; env steps with the
+    failure difficulty); iteration () int32 updates
     so far; bin_clip (B,) int32 clip id of each bin (kernel boundaries)."""
 
     difficulty: jax.Array
@@ -104,6 +124,13 @@ def init(num_bins: int, cfg: SamplerConfig, bin_clip: jax.Array | None = None) -
     )
 
 
+def restart(state: SamplerState, cfg: SamplerConfig) -> SamplerState:
+    """`state` with its statistics forgotten (F = init_difficulty, counts 0) and its update count kept (no
+    second warm-up): for a continued run whose d measures something else (another `difficulty`)."""
+    return state.replace(difficulty=jnp.full_like(state.difficulty, cfg.init_difficulty),
+                         counts=jnp.zeros_like(state.counts))
+
+
 def bin_statistics(
     num_bins: int, ended_bins: jax.Array, ended_scores: jax.Array, ended_mask: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
@@ -116,6 +143,15 @@ def bin_statistics(
     return sum_d, count
 
 
+def failure_statistics(num_bins: int, step_bins: jax.Array, failed: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Per-bin (failures, visits) over env steps: `step_bins` the bin each step ended in, `failed` 1 where
+    the step terminated the episode (not a truncation). Any input shape."""
+    bins = jnp.clip(jnp.ravel(step_bins).astype(jnp.int32), 0, num_bins - 1)
+    fails = jax.ops.segment_sum(jnp.ravel(failed).astype(jnp.float32), bins, num_segments=num_bins)
+    visits = jax.ops.segment_sum(jnp.ones(bins.shape, jnp.float32), bins, num_segments=num_bins)
+    return fails, visits
+
+
 def update(
     state: SamplerState,
     cfg: SamplerConfig,
@@ -123,13 +159,24 @@ def update(
     ended_scores: jax.Array,
     ended_mask: jax.Array,
     axis_name: str | None = None,
+    step_bins: jax.Array | None = None,
+    failed: jax.Array | None = None,
 ) -> SamplerState:
-    """One iteration's EMA step from the episodes that ended (start bin, mean score, validity mask)."""
-    sum_d, count = bin_statistics(state.num_bins, ended_bins, ended_scores, ended_mask)
-    if axis_name is not None:
-        sum_d, count = jax.lax.psum((sum_d, count), axis_name)
+    """One iteration's EMA step: from the episodes that ended (start bin, mean score, validity mask), or with
+    difficulty='failure' from every step's bin and termination flag (`step_bins`, `failed`)."""
+    if cfg.difficulty == "failure":
+        if step_bins is None or failed is None:
+            raise ValueError("SamplerConfig(difficulty='failure') needs step_bins and failed")
+        fails, count = failure_statistics(state.num_bins, step_bins, failed)
+        if axis_name is not None:
+            fails, count = jax.lax.psum((fails, count), axis_name)
+        d_mean = jnp.minimum(cfg.failure_horizon * fails / jnp.maximum(count, 1.0), 1.0)
+    else:
+        sum_d, count = bin_statistics(state.num_bins, ended_bins, ended_scores, ended_mask)
+        if axis_name is not None:
+            sum_d, count = jax.lax.psum((sum_d, count), axis_name)
+        d_mean = sum_d / jnp.maximum(count, 1.0)
     seen = count > 0
-    d_mean = sum_d / jnp.maximum(count, 1.0)
     ema = cfg.alpha * d_mean + (1.0 - cfg.alpha) * state.difficulty
     if cfg.init_from_first:
         ema = jnp.where(state.counts == 0, d_mean, ema)

@@ -101,6 +101,47 @@ def test_matches_numpy_reference_over_iterations(jit_fns, mode):
     assert np.ptp(p_ref) > 1e-3
 
 
+def ref_failure_update(F, counts, cfg, step_bins, failed):
+    F, counts = F.copy(), counts.copy()
+    fails, visits = np.zeros(len(F)), np.zeros(len(F), np.int64)
+    for b, f in zip(step_bins, failed):
+        visits[int(b)] += 1
+        fails[int(b)] += float(f)
+    for b in np.nonzero(visits)[0]:
+        d = min(1.0, cfg.failure_horizon * fails[b] / visits[b])
+        F[b] = d if cfg.init_from_first and counts[b] == 0 else cfg.alpha * d + (1.0 - cfg.alpha) * F[b]
+        counts[b] += visits[b]
+    return F, counts
+
+
+def test_failure_difficulty_matches_numpy_reference():
+    # the hazard where failures happen: start bins and scores must not matter, only every step's bin and
+    # termination flag; one bin with many failures saturates at 1
+    cfg = S.SamplerConfig(alpha=0.3, warmup_iterations=0, difficulty="failure", failure_horizon=10.0)
+    rng = np.random.default_rng(2)
+    state = S.init(B, cfg, CLIPS)
+    F, counts = np.full(B, 1.0), np.zeros(B, np.int64)
+    for _ in range(4):
+        step_bins = rng.integers(0, B - 1, (24, 8))  # the last bin is never visited: it keeps its F
+        failed = (rng.uniform(size=(24, 8)) < 0.05).astype(np.float32)
+        failed[:, 0], step_bins[:, 0] = 1.0, 3
+        junk = jnp.asarray(rng.integers(0, B, 5)), jnp.asarray(rng.uniform(size=5)), jnp.ones(5)
+        state = S.update(state, cfg, *junk, step_bins=jnp.asarray(step_bins), failed=jnp.asarray(failed))
+        F, counts = ref_failure_update(F, counts, cfg, step_bins.ravel(), failed.ravel())
+        np.testing.assert_allclose(np.asarray(state.difficulty), F, rtol=1e-5, atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(state.counts), counts)
+    assert F[3] == 1.0 and F[-1] == 1.0 and F[:-1].min() < 0.9
+    with pytest.raises(ValueError, match="needs step_bins and failed"):
+        S.update(state, cfg, *junk)
+    again = S.restart(state, cfg)
+    np.testing.assert_array_equal(np.asarray(again.difficulty), cfg.init_difficulty)
+    assert int(again.counts.sum()) == 0 and int(again.iteration) == int(state.iteration)
+    with pytest.raises(ValueError, match="difficulty must be one of"):
+        S.SamplerConfig(difficulty="fail")
+    with pytest.raises(ValueError, match="failure_horizon"):
+        S.SamplerConfig(failure_horizon=0)
+
+
 def test_unobserved_bins_keep_difficulty_and_average_within_bin():
     cfg = S.SamplerConfig(alpha=0.5, init_from_first=False, init_difficulty=0.4)
     state = S.init(4, cfg)

@@ -265,29 +265,34 @@ def test_recorded_paths_are_relative_below_the_working_directory(tmp_path, monke
     assert b.cfg.motions == (str(outside),)
 
 
-def test_joint_pos_reward_and_solver_flags(tmp_path, monkeypatch):
-    # --joint-pos-reward W[,SIGMA] lands in env.reward and --solver I,LS in env.solver, for a new run and for
-    # --continue (the learner state depends on neither), both are refused with --resume, a bad value is one
-    # clear error
+def test_joint_pos_reward_solver_and_sampler_flags(tmp_path, monkeypatch):
+    # --joint-pos-reward W[,SIGMA] lands in env.reward, --solver I,LS in env.solver and --sampler-difficulty in
+    # sampler.difficulty, for a new run and for --continue (the learner state depends on none of them; a new
+    # difficulty restarts the sampler's statistics), all are refused with --resume, a bad value is one clear
+    # error
     monkeypatch.setattr(tracker, "build", _toy_build)
     a = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "1", "--joint-pos-reward", "0.5,0.8",
                        "--out", str(tmp_path / "src")])
     assert (a.cfg.env.reward.joint_pos, a.cfg.env.reward.joint_pos_sigma) == (0.5, 0.8)
     plain = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "1", "--out", str(tmp_path / "p")])
     assert plain.cfg.env.reward.joint_pos == 0.0
-    tracker.train(plain.cfg, plain.out, quiet=True)
+    src_ts = tracker.train(plain.cfg, plain.out, quiet=True)
+    assert plain.cfg.sampler.difficulty == "score" and int(src_ts.sampler.counts.sum()) > 0
     b = tracker.parse(["--continue", str(plain.out), "--joint-pos-reward", "1", "--solver", "10,20",
-                       "--iterations", "2", "--out", str(tmp_path / "next")])
+                       "--sampler-difficulty", "failure", "--iterations", "2", "--out", str(tmp_path / "next")])
     assert (b.cfg.env.reward.joint_pos, b.cfg.env.reward.joint_pos_sigma) == (1.0, 1.0)
     assert b.cfg.env.solver == (10, 20)  # the training physics' Newton budget: not the learner's shape either
+    assert b.cfg.sampler.difficulty == "failure"
     ts = tracker.train(b.cfg, b.out, quiet=True, continue_from=b.continue_from)
     assert int(ts.iteration) == 2
-    conf = json.loads((b.out / "config.json").read_text())["env"]
-    assert conf["reward"]["joint_pos"] == 1.0 and conf["solver"] == [10, 20]
+    assert int(ts.sampler.counts.sum()) == 16 * 24  # restarted, then one iteration's env steps as visits
+    conf = json.loads((b.out / "config.json").read_text())
+    assert conf["env"]["reward"]["joint_pos"] == 1.0 and conf["env"]["solver"] == [10, 20]
+    assert conf["sampler"]["difficulty"] == "failure"
     for flag, bad in [("--joint-pos-reward", v) for v in ("x", "1,0", "-1", "1,2,3")] + \
-            [("--solver", v) for v in ("10", "10,0", "a,b")]:
+            [("--solver", v) for v in ("10", "10,0", "a,b")] + [("--sampler-difficulty", "fail")]:
         with pytest.raises(SystemExit):
             tracker.parse([flag, bad])
-    for flag, val in (("--joint-pos-reward", "1"), ("--solver", "10,20")):
+    for flag, val in (("--joint-pos-reward", "1"), ("--solver", "10,20"), ("--sampler-difficulty", "failure")):
         with pytest.raises(SystemExit):
             tracker.parse(["--resume", str(plain.out), flag, val])

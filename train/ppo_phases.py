@@ -113,6 +113,7 @@ def rollout(p: Parts, ts: TrainState, env_params: Any, key: jax.Array, probs: ja
             obs=env_state.obs, action=action, log_prob=gaussian_log_prob(action, mean, log_std),
             mean=mean, log_std=log_std, values=value, reward=nxt.reward, done=nxt.done,
             truncation=nxt.truncation, ep_bin=info["episode_bin"], ep_score=info["episode_score"],
+            step_bin=info["step_bin"],
             ep_length=info["episode_length"].astype(jnp.float32), ep_return=ret, metrics=nxt.metrics,
         )
         return (nxt, ret * (1.0 - nxt.done)), tr
@@ -237,7 +238,8 @@ def after_rollout(p: Parts, ts: TrainState, env_state: Any, ep_ret: jax.Array, t
                    ) -> tuple[TrainState, dict[str, jax.Array]]:
     """Sampler update, advantages, SGD, normalizer update -> (next TrainState, metrics)."""
     new_sampler = sampler_lib.update(ts.sampler, p.sampler_cfg, traj["ep_bin"], traj["ep_score"],
-                                     traj["done"], axis_name=AXIS)
+                                     traj["done"], axis_name=AXIS, step_bins=traj["step_bin"],
+                                     failed=traj["done"] * (1.0 - traj["truncation"]))
     data, adv_std = advantages(p, ts.normalizer, traj, bootstrap)
     (ap, cp, aos, cos, factor), sgd_m = sgd(p, ts, data, k_sgd)
     normalizer = (norm_lib.update(ts.normalizer, traj["obs"], axis_name=AXIS) if p.cfg.normalize_obs

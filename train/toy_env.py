@@ -94,7 +94,7 @@ class PointMassEnv:
         steps = jnp.zeros((n,), jnp.int32)
         info = dict(
             rng=rng, bin=bins, t=t, steps=steps, pos=pos, vel=vel, score_sum=zeros,
-            episode_bin=bins, episode_score=zeros, episode_length=steps,
+            episode_bin=bins, episode_score=zeros, episode_length=steps, step_bin=bins,
         )
         metrics = {"dist": jnp.linalg.norm(pos, axis=-1)}
         return State(self._obs(pos, vel, t), zeros, zeros, zeros, metrics, info)
@@ -130,6 +130,7 @@ class PointMassEnv:
             episode_bin=info["bin"],
             episode_score=score_sum / steps.astype(jnp.float32),
             episode_length=steps,
+            step_bin=info["bin"],  # the toy's bins are per episode, not along time
         )
         return State(
             obs=self._obs(pos_n, vel_n, t_n),

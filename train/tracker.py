@@ -26,6 +26,7 @@ import numpy as np
 
 from envs.generated import make_env
 from heracles_jax import checkpoint, cli, motion, networks, runlog, tree_file
+from heracles_jax import sampler as sampler_lib
 from heracles_jax.motion import load_motions
 from train import ppo, tracker_args
 from train.tracker_args import Args  # noqa: F401 (parse's result)
@@ -81,8 +82,8 @@ def save_learner(out: pathlib.Path, ts: Any, conf: dict, env_steps: int,
 
 def _without_batch_and_impl(conf: dict) -> dict:
     """A continued run may change the env count, the physics backend and its solver budget, the matmul dtype,
-    whether the critic's lr follows the KL factor and the optional joint-position reward: none of them shapes
-    the learner."""
+    whether the critic's lr follows the KL factor, the optional joint-position reward and the sampler's
+    difficulty measure: none of them shapes the learner."""
     conf = json.loads(json.dumps(conf))
     conf.get("ppo", {}).pop("num_envs", None)
     conf.get("env", {}).pop("impl", None)
@@ -91,6 +92,8 @@ def _without_batch_and_impl(conf: dict) -> dict:
     conf.get("ppo", {}).pop("critic_lr_follows_kl", None)
     for k in ("joint_pos", "joint_pos_sigma"):  # the optional reward term (--joint-pos-reward): not the learner's shape
         conf.get("env", {}).get("reward", {}).pop(k, None)
+    for k in ("difficulty", "failure_horizon"):  # what the sampler's d measures (--sampler-difficulty)
+        conf.get("sampler", {}).pop(k, None)
     conf.pop("motions", None)  # where the corpus lies; its clips are matched by build(clip_order=...)
     return conf
 
@@ -126,6 +129,11 @@ def _start_state(cfg: TrackerConfig, conf: dict, init_fn, ckpt_dir: pathlib.Path
         # new envs drawn with a key of their own, so a continued run does not replay the first resets
         ts = load_learner(continue_from, init_fn(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), it0)), conf)
         print(f"continuing the learner state of {continue_from} at iteration {int(ts.iteration)} (fresh envs)")
+        saved = tree_file.read_manifest(continue_from, LEARNER)["config"].get("sampler", {})
+        if saved.get("difficulty", "score") != cfg.sampler.difficulty:
+            ts = ts.replace(sampler=sampler_lib.restart(ts.sampler, cfg.sampler))
+            print(f"sampler difficulty {saved.get('difficulty', 'score')} -> {cfg.sampler.difficulty}: its "
+                  f"per-bin statistics start over (no second warm-up)")
         return ts, int(ts.iteration)
     ts = init_fn(jax.random.PRNGKey(cfg.seed))
     if resume and checkpoint.latest_step(ckpt_dir) is not None:

@@ -62,6 +62,10 @@ def parse(argv: list[str] | None = None, description: str | None = None) -> Args
     p.add_argument("--solver", default=None, metavar="I,LS",
                    help="Newton iterations and line-search iterations of the training physics (default: the "
                         "model's 3,5; also with --continue)")
+    p.add_argument("--sampler-difficulty", default=None, choices=["score", "failure"],
+                   help="what the adaptive sampler's bin difficulty measures: 'score' (the paper: 1 - mean "
+                        "tracking score, at the start bin) or 'failure' (termination hazard where it happens; "
+                        "heracles_jax.sampler); also with --continue, whose sampler statistics then start over")
     p.add_argument("--checkpoint-every", type=int, default=None)
     p.add_argument("--out", default="runs/tracker")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR (its config.json)")
@@ -123,6 +127,11 @@ def parse(argv: list[str] | None = None, description: str | None = None) -> Args
         cfg = _with_joint_pos_reward(p, a, cfg)
     if a.solver is not None:
         cfg = _with_solver(p, a, cfg)
+    if a.sampler_difficulty is not None:
+        if a.resume:
+            p.error(f"--resume takes its config from {a.resume}/config.json; --sampler-difficulty cannot change "
+                    f"it (use --continue)")
+        cfg = dataclasses.replace(cfg, sampler=dataclasses.replace(cfg.sampler, difficulty=a.sampler_difficulty))
     if a.critic_lr_fixed and not a.resume:
         cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, critic_lr_follows_kl=False))
     if a.iterations is not None or a.steps is not None:

@@ -13,6 +13,7 @@ from heracles_jax.motion.library import (
     LibraryMeta,
     MotionFrame,
     MotionLibrary,
+    bin_of_frame,
     clip_last_index,
     frame_index,
     frames_remaining,
@@ -63,6 +64,7 @@ def load_motions(
 
 
 __all__ = [
+    "bin_of_frame",
     "CATEGORIES",
     "BuildConfig",
     "BuildReport",

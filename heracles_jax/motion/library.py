@@ -286,6 +286,11 @@ def sample_start(
     return b, lib.bin_start[b] + off
 
 
+def bin_of_frame(lib: MotionLibrary, frame_idx: jax.Array) -> jax.Array:
+    """The bin (int32, any shape) that holds each library frame index."""
+    return jnp.searchsorted(lib.bin_start, jnp.asarray(frame_idx, jnp.int32), side="right").astype(jnp.int32) - 1
+
+
 def uniform_bin_probs(lib: MotionLibrary) -> jax.Array:
     """Uniform bin probabilities (B,)."""
     return jnp.full((lib.num_bins,), 1.0 / lib.num_bins, jnp.float32)
