@@ -40,7 +40,6 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-
 DIFFICULTIES = ("score", "failure")
 
 

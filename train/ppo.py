@@ -47,8 +47,8 @@ passed as a jit argument so large arrays are not baked into the compiled program
 derive its batch size from the state (it runs on the per-device slice). State fields obs (dict), reward,
 done, truncation, metrics (dict), info with 'episode_bin', 'episode_score', 'episode_length' valid where
 done, and 'step_bin' (the bin each env is in after the step, before an auto-reset; the sampler's failure
-difficulty counts visits and failures there). An optional env attribute `bin_clip` (num_bins,) ints tells the sampler which bins belong to the
-same clip (kernel smoothing stops at clip boundaries).
+difficulty counts visits and failures there). An optional env attribute `bin_clip` (num_bins,) ints tells
+the sampler which bins belong to the same clip (kernel smoothing stops at clip boundaries).
 
 Multi-host: call jax.distributed.initialize() first in every process, then pass devices=jax.devices()
 (all hosts' devices) to make_train_fns. The mesh then spans the hosts, each process owns the env shards of
