@@ -11,7 +11,8 @@
 #   ITERS      tracker iterations target (default 100000: the time limit ends the run)
 #   DTYPE      tracker matmul dtype when it starts from $CONTINUE (default float32)
 #   TRACKER_FLAGS  more train.tracker flags when it starts from $CONTINUE (e.g. --critic-lr-fixed)
-#   FT_FLAGS   when set, the tracker stage also runs a second continuation from $CONTINUE beside the first,
+#   FT_FLAGS   when set, the tracker stage also runs a second continuation from $CONTINUE beside the first
+#              (FT2_FLAGS / FT2_MEM: a third, into $HJ/tracker_ft2, returned as ft2_learner.*),
 #              into $HJ/tracker_ft with these flags (its learner state comes back as ft_learner.*);
 #              give both a memory share (TRACKER_MEM, FT_MEM: 0.4 each); a warm machine resumes it exactly
 #   GEN_ARGS   arguments of `train.generator` for the generator stage (an --out under $HJ)
@@ -65,6 +66,12 @@ pack() {
     [ -f "$run/learner.json" ] && [ "$run" -nt "$HJ/.call_start" ] || continue
     for f in "$run"/learner.*; do cp "$f" "$OUT/${name#tracker_}_$(basename "$f")"; done
   done
+  # with more than two learner states, their small parts (json + the last part) go into one tar: at most 8
+  # files come back (the 15 MiB first parts stay single files)
+  if [ "$(ls "$OUT" | grep -c 'learner.json$')" -gt 2 ]; then
+    (cd "$OUT" && tar cf learner_parts.tar $(ls | grep -E 'learner\.(json|00[1-9]\.msgpack)$') \
+      && rm -f $(ls | grep -E 'learner\.(json|00[1-9]\.msgpack)$'))
+  fi
   # generator weights (4 MB each for `small`) travel in tars of three beside results.tar.gz (16 MiB a file)
   local gens=() n=0
   mapfile -t gens < <(cd "$R" && ls gen*/generator.msgpack 2>/dev/null)
@@ -153,20 +160,22 @@ for stage in ${STAGES:-tracker}; do
       else args=(--continue "${CONTINUE:-checkpoints/tracker}" --out "$HJ/tracker" --impl "${IMPL:-warp}"
                  --dtype "${DTYPE:-float32}" ${TRACKER_FLAGS:-}); fi
       tl=$(( $(left) - ${RESERVE:-45} ))
-      FT_PID=""
-      if [ -n "${FT_FLAGS:-}" ]; then  # a second run beside it from the same start (e.g. --generator ...)
-        if [ -f "$HJ/tracker_ft/config.json" ]; then ft=(--resume "$HJ/tracker_ft")
-        else ft=(--continue "${CONTINUE:-checkpoints/tracker}" --out "$HJ/tracker_ft" --impl "${IMPL:-warp}" $FT_FLAGS); fi
-        XLA_PYTHON_CLIENT_MEM_FRACTION=${FT_MEM:-0.4} timeout $(( tl + 40 )) python3 -m train.tracker "${ft[@]}" \
-          --iterations "${ITERS:-100000}" --time-limit "$tl" >> "$R/train_ft.log" 2>&1 &
-        FT_PID=$!
-      fi
+      FT_PIDS=()
+      for sib in ft ft2; do  # sibling runs beside it from the same start (FT_FLAGS, FT2_FLAGS: e.g. --generator ...)
+        v=${sib^^}_FLAGS; flags=${!v:-}; m=${sib^^}_MEM
+        [ -n "$flags" ] || continue
+        if [ -f "$HJ/tracker_$sib/config.json" ]; then ft=(--resume "$HJ/tracker_$sib")
+        else ft=(--continue "${CONTINUE:-checkpoints/tracker}" --out "$HJ/tracker_$sib" --impl "${IMPL:-warp}" $flags); fi
+        XLA_PYTHON_CLIENT_MEM_FRACTION=${!m:-0.4} timeout $(( tl + 40 )) python3 -m train.tracker "${ft[@]}" \
+          --iterations "${ITERS:-100000}" --time-limit "$tl" >> "$R/train_$sib.log" 2>&1 &
+        FT_PIDS+=("$sib:$!")
+      done
       XLA_PYTHON_CLIENT_MEM_FRACTION=${TRACKER_MEM:-0.75} timeout $(( tl + 40 )) python3 -m train.tracker \
         "${args[@]}" --iterations "${ITERS:-100000}" --time-limit "$tl" >> "$R/train.log" 2>&1
       echo "tracker rc=$?"; grep -v '^\s*$' "$R/train.log" | tail -n 4
-      if [ -n "$FT_PID" ]; then
-        wait "$FT_PID"; echo "tracker_ft rc=$?"; grep -v '^\s*$' "$R/train_ft.log" | tail -n 4
-      fi ;;
+      for sp in ${FT_PIDS[@]+"${FT_PIDS[@]}"}; do
+        wait "${sp#*:}"; echo "tracker_${sp%%:*} rc=$?"; grep -v '^\s*$' "$R/train_${sp%%:*}.log" | tail -n 4
+      done ;;
     baseline)
       tl=$(( $(left) - ${RESERVE:-45} )); pids=()
       for b in ${BASELINES:?set BASELINES}; do
