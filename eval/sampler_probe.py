@@ -29,7 +29,7 @@ import numpy as np
 from envs.generated import GeneratorMixConfig
 from heracles_jax import checkpoint, cli
 from heracles_jax import sampler as sampler_lib
-from heracles_jax.motion import load_motions, views
+from heracles_jax.motion import bin_of_frame, load_motions, views
 from train import tracker
 
 GETUP, OTHER = "get-up bins", "other bins"
@@ -37,18 +37,19 @@ GETUP, OTHER = "get-up bins", "other bins"
 
 def getup_bins(lib, meta) -> np.ndarray:
     """Bins that hold a ground-to-standing phase (pelvis low, then up) of the corpus."""
-    starts, bin_start = np.asarray(lib.clip_start), np.asarray(lib.bin_start)
+    starts = np.asarray(lib.clip_start)
     out: set[int] = set()
     for s in views.fall_recovery_segments(lib, meta):
-        a, b = starts[s.clip] + s.ground, starts[s.clip] + s.end
-        out |= set(range(int(np.searchsorted(bin_start, a, "right")) - 1, int(np.searchsorted(bin_start, b, "right"))))
+        lo, hi = np.asarray(bin_of_frame(lib, [starts[s.clip] + s.ground, starts[s.clip] + s.end]))
+        out |= set(range(int(lo), int(hi) + 1))
     return np.array(sorted(out), np.int64)
 
 
 def collect(run: pathlib.Path, motions: list[str] | None, num_envs: int, rollouts: int, seed: int = 0) -> dict:
     """Per-bin env steps and terminations over `rollouts` training rollouts of the tracker in `run`."""
     if not (run / "config.json").is_file() or not (run / f"{tracker.LEARNER}.json").is_file():
-        raise ValueError(f"{run}: no config.json + {tracker.LEARNER}.json there (not a tracker run with a learner state)")
+        raise ValueError(f"{run}: no config.json + {tracker.LEARNER}.json there "
+                         f"(not a tracker run with a learner state)")
     cfg = tracker.config_from_dict(json.loads((run / "config.json").read_text()))
     cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_envs=num_envs),
                               env=dataclasses.replace(cfg.env, impl="jax"), generator=GeneratorMixConfig(),
@@ -61,10 +62,9 @@ def collect(run: pathlib.Path, motions: list[str] | None, num_envs: int, rollout
     for i in range(rollouts):
         ts, traj, _ = phases["rollout"](ts)
         ts = ts.replace(key=jax.random.fold_in(ts.key, i))  # the rollout phase does not advance the key
-        sb = np.asarray(traj["step_bin"]).ravel()
-        failed = (np.asarray(traj["done"]) * (1.0 - np.asarray(traj["truncation"]))).ravel()
-        visits += np.bincount(sb, minlength=n_bins)
-        fails += np.bincount(sb, weights=failed, minlength=n_bins)
+        f, v = sampler_lib.failure_statistics(n_bins, traj["step_bin"], traj["done"] * (1.0 - traj["truncation"]))
+        fails += np.asarray(f)
+        visits += np.asarray(v)
         ends += int(np.asarray(traj["done"]).sum())
         if i % 10 == 9:
             print(f"rollout {i + 1}/{rollouts}: {int(fails.sum())} failures of {ends} episode ends "
@@ -85,7 +85,7 @@ def summarize(visits: np.ndarray, fails: np.ndarray, getup: np.ndarray, state: s
     f_fail = np.zeros(n, np.float32)
     for name, idx in groups.items():
         v, f = float(visits[idx].sum()), float(fails[idx].sum())
-        hazard = min(1.0, horizon * f / v) if v else float("nan")
+        hazard = float(sampler_lib.failure_hazard(f, v, horizon)) if v else float("nan")
         f_fail[idx] = hazard
         out["groups"][name] = dict(bins=int(len(idx)), visit_share=v / max(visits.sum(), 1),
                                    failure_share=f / max(fails.sum(), 1), hazard=hazard)

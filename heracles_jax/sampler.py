@@ -151,6 +151,11 @@ def failure_statistics(num_bins: int, step_bins: jax.Array, failed: jax.Array) -
     return fails, visits
 
 
+def failure_hazard(fails: jax.Array, visits: jax.Array, horizon: float) -> jax.Array:
+    """The failure difficulty d̄ = min(1, H·failures / visits) (module docstring); 0 where nothing was visited."""
+    return jnp.minimum(horizon * fails / jnp.maximum(visits, 1.0), 1.0)
+
+
 def update(
     state: SamplerState,
     cfg: SamplerConfig,
@@ -169,7 +174,7 @@ def update(
         fails, count = failure_statistics(state.num_bins, step_bins, failed)
         if axis_name is not None:
             fails, count = jax.lax.psum((fails, count), axis_name)
-        d_mean = jnp.minimum(cfg.failure_horizon * fails / jnp.maximum(count, 1.0), 1.0)
+        d_mean = failure_hazard(fails, count, cfg.failure_horizon)
     else:
         sum_d, count = bin_statistics(state.num_bins, ended_bins, ended_scores, ended_mask)
         if axis_name is not None:

@@ -118,6 +118,19 @@ def load_learner(src: pathlib.Path, ts: Any, conf: dict) -> Any:
     return ppo.with_learner(ts, learner)
 
 
+def _restart_sampler_if_d_changed(ts: Any, saved: dict, cfg: sampler_lib.SamplerConfig) -> Any:
+    """`ts` with its sampler's statistics restarted when the saved run's d measured something else (another
+    `difficulty` or `failure_horizon`; fields absent in older runs mean the defaults)."""
+    default = sampler_lib.SamplerConfig()
+    keys = ("difficulty", "failure_horizon")
+    before = tuple(saved.get(k, getattr(default, k)) for k in keys)
+    if before == tuple(getattr(cfg, k) for k in keys):
+        return ts
+    print(f"sampler difficulty {before} -> {(cfg.difficulty, cfg.failure_horizon)}: its per-bin statistics "
+          f"start over (no second warm-up)")
+    return ts.replace(sampler=sampler_lib.restart(ts.sampler, cfg))
+
+
 def _start_state(cfg: TrackerConfig, conf: dict, init_fn, ckpt_dir: pathlib.Path, resume: bool,
                  continue_from: pathlib.Path | None) -> tuple[Any, int]:
     """Fresh, exactly resumed (--resume: orbax, with env state) or continued (--continue: learner state,
@@ -125,15 +138,12 @@ def _start_state(cfg: TrackerConfig, conf: dict, init_fn, ckpt_dir: pathlib.Path
     if continue_from is not None and not (continue_from / f"{LEARNER}.json").is_file():
         return warm_start_from_policy(cfg, init_fn, continue_from)
     if continue_from is not None:
-        it0 = int(tree_file.read_manifest(continue_from, LEARNER)["extra"]["iteration"])
+        manifest = tree_file.read_manifest(continue_from, LEARNER)
+        it0 = int(manifest["extra"]["iteration"])
         # new envs drawn with a key of their own, so a continued run does not replay the first resets
         ts = load_learner(continue_from, init_fn(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), it0)), conf)
         print(f"continuing the learner state of {continue_from} at iteration {int(ts.iteration)} (fresh envs)")
-        saved = tree_file.read_manifest(continue_from, LEARNER)["config"].get("sampler", {})
-        if saved.get("difficulty", "score") != cfg.sampler.difficulty:
-            ts = ts.replace(sampler=sampler_lib.restart(ts.sampler, cfg.sampler))
-            print(f"sampler difficulty {saved.get('difficulty', 'score')} -> {cfg.sampler.difficulty}: its "
-                  f"per-bin statistics start over (no second warm-up)")
+        ts = _restart_sampler_if_d_changed(ts, manifest["config"].get("sampler", {}), cfg.sampler)
         return ts, int(ts.iteration)
     ts = init_fn(jax.random.PRNGKey(cfg.seed))
     if resume and checkpoint.latest_step(ckpt_dir) is not None:

@@ -64,7 +64,6 @@ def load_motions(
 
 
 __all__ = [
-    "bin_of_frame",
     "CATEGORIES",
     "BuildConfig",
     "BuildReport",
@@ -75,6 +74,7 @@ __all__ = [
     "MotionLibrary",
     "RawMotion",
     "Segment",
+    "bin_of_frame",
     "build_library",
     "category_from_name",
     "clip_last_index",
