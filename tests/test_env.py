@@ -126,7 +126,13 @@ def test_auto_reset_restarts_at_sampled_bin(setup):
 
 def test_forced_fall_terminates(setup):
     env, params, probs, _, step, state, lib = setup
-    info = {**state.info, "steps": jnp.full(N, 5, jnp.int32)}
+    # each env's reference frame two seconds past its start (inside its clip), so the bin it falls in is not
+    # its start bin
+    f_start = np.asarray(state.info["frame"])
+    clip = np.asarray(lib.frame_clip)[f_start]
+    last = np.asarray(lib.clip_start)[clip] + np.asarray(lib.clip_length)[clip] - 1
+    f0 = np.minimum(f_start + 100, last - 1)
+    info = {**state.info, "steps": jnp.full(N, 5, jnp.int32), "frame": jnp.asarray(f0, jnp.int32)}
     qpos = state.data.qpos.at[:, 2].set(0.15)
     s = step(state.replace(data=state.data.replace(qpos=qpos), info=info), jnp.zeros((N, 29)), probs, params)
     assert np.all(np.asarray(s.done) == 1) and np.all(np.asarray(s.truncation) == 0)
@@ -134,13 +140,11 @@ def test_forced_fall_terminates(setup):
     np.testing.assert_array_equal(np.asarray(s.info["episode_length"]), 6)
     # the sampler's failure difficulty charges the bin where the fall happened (the frame this step reached,
     # before the reset moved the env elsewhere), not the start bin
-    f0 = np.asarray(state.info["frame"])
-    clip = np.asarray(lib.frame_clip)[f0]
-    last = np.asarray(lib.clip_start)[clip] + np.asarray(lib.clip_length)[clip] - 1
     reached = np.minimum(f0 + 1, last)
     expected = np.searchsorted(np.asarray(lib.bin_start), reached, side="right") - 1
     np.testing.assert_array_equal(np.asarray(s.info["step_bin"]), expected)
     assert np.all(np.asarray(lib.bin_start)[expected] <= reached)
+    assert np.any(expected != np.asarray(state.info["start_bin"]))  # the start bin would not pass
 
 
 def test_nonfinite_env_is_reset_alone_and_counted(setup):

@@ -289,6 +289,12 @@ def test_joint_pos_reward_solver_and_sampler_flags(tmp_path, monkeypatch):
     conf = json.loads((b.out / "config.json").read_text())
     assert conf["env"]["reward"]["joint_pos"] == 1.0 and conf["env"]["solver"] == [10, 20]
     assert conf["sampler"]["difficulty"] == "failure"
+    # what d measures also changes with the hazard's horizon (a config field, no flag); older runs lack both
+    fail25 = dataclasses.replace(b.cfg.sampler, failure_horizon=25.0)
+    assert tracker._restart_sampler_if_d_changed(ts, conf["sampler"], b.cfg.sampler) is ts
+    again = tracker._restart_sampler_if_d_changed(ts, conf["sampler"], fail25)
+    assert int(again.sampler.counts.sum()) == 0 and int(again.sampler.iteration) == int(ts.sampler.iteration)
+    assert tracker._restart_sampler_if_d_changed(src_ts, {}, plain.cfg.sampler) is src_ts
     for flag, bad in [("--joint-pos-reward", v) for v in ("x", "1,0", "-1", "1,2,3")] + \
             [("--solver", v) for v in ("10", "10,0", "a,b")] + [("--sampler-difficulty", "fail")]:
         with pytest.raises(SystemExit):
