@@ -186,20 +186,8 @@ class TrackingEnv:
         )
 
     def _step_one(self, data, info, action, lib, ext_kick):
-        cfg, s = self.cfg, self.spec
-        rc, tc = cfg.randomization, cfg.termination
         key, k_push, k_int, k_obs = jax.random.split(info["rng"], 4)
-        dr: randomize.DRParams = info["dr"]
-        m = randomize.model_for(self.mx, dr, jnp.asarray(self._colliding), self._com_body_id) \
-            if rc.enabled else self.mx
-        target = jnp.asarray(s.default_joint_pos) + dr.joint_offset + jnp.asarray(s.action_scale) * action
-        data = sim.control_step(m, data, target, cfg.substeps)
-        steps = info["steps"] + 1
-        # Pushes: a root velocity kick every 1–3 s.
-        push = (steps >= info["next_push"]) & rc.push & rc.enabled
-        kick = jnp.where(push, randomize.push_kick(k_push, rc), 0.0) + ext_kick
-        data = data.replace(qvel=data.qvel.at[:6].add(kick))
-        next_push = jnp.where(push, steps + randomize.push_interval(k_int, rc, self.control_dt), info["next_push"])
+        data, steps, push, kick, next_push = self._act_and_push(data, info, action, ext_kick, k_push, k_int)
         # Reference frame for this step.
         clip = lib.frame_clip[info["frame"]]
         last = lib.clip_start[clip] + lib.clip_length[clip] - 1
@@ -207,42 +195,18 @@ class TrackingEnv:
         ref = bodystate.from_frame(mlib.get_frame(lib, frame_idx))
         rs = self._robot(data)
         finite = sim.is_finite(data)
-        # Rewards.
-        rcfg = cfg.reward
-        terms = rewards.tracking_terms(rs, ref, rcfg)
         contacts = self._contacts(data)
-        n_body_contacts = jnp.sum(contacts[len(s.foot_geom_ids):])
-        undesired = jnp.where(ref.root_pos[2] > cfg.undesired_contact_height, n_body_contacts, 0.0)
-        reg = jnp.stack([
-            rcfg.action_rate * rewards.action_rate(action, info["last_action"]),
-            rcfg.joint_limit * rewards.joint_limit_violation(rs.joint_pos, s.joint_lower, s.joint_upper),
-            rcfg.undesired_contact * undesired,
-        ])
-        score = rewards.tracking_score(terms, rcfg)
-        joint = rewards.joint_pos_term(rs.joint_pos, ref.joint_pos, rcfg) if rcfg.joint_pos else 0.0
-        reward = jnp.where(finite, jnp.sum(terms) + jnp.sum(reg) + joint, 0.0)
-        # Terminations.
-        gz = rot.projected_gravity(rs.root_quat)[2]
-        gz_ref = rot.projected_gravity(ref.root_quat)[2]
-        fail = (
-            (jnp.abs(rs.root_pos[2] - ref.root_pos[2]) > tc.root_height)
-            | (jnp.abs(gz - gz_ref) > tc.root_tilt)
-            | jnp.any(jnp.abs(rs.body_pos[self._ee, 2] - ref.body_pos[self._ee, 2]) > tc.end_effector_height)
-        ) & (steps >= tc.min_steps)
-        fail = fail | ~finite
-        trunc = ((frame_idx >= last) | (steps >= cfg.max_episode_steps)) & ~fail
+        reward, score, met = self._reward(rs, ref, action, info["last_action"], contacts, finite)
+        fail = self._failed(rs, ref, steps) | ~finite
+        trunc = ((frame_idx >= last) | (steps >= self.cfg.max_episode_steps)) & ~fail
         done = fail | trunc
-        score_sum = info["score_sum"] + jnp.where(finite, score, 0.0)
+        score_sum = info["score_sum"] + score
         ev = metrics.frame_errors(rs.root_pos, rs.root_quat, rs.root_linvel_b, rs.joint_pos,
                                   ref.root_pos, ref.root_quat, ref.root_linvel_b, ref.joint_pos)
-        met = {f"reward/{n}": jnp.where(finite, t, 0.0) for n, t in zip(rewards.TERMS, terms)}
-        met.update({"reward/action_rate": reg[0], "reward/joint_limit": reg[1], "reward/undesired_contact": reg[2]})
-        if rcfg.joint_pos:  # the optional term (rewards module docstring); logged only when on
-            met["reward/joint_pos"] = jnp.where(finite, joint, 0.0)
         met.update({
-            "score": jnp.where(finite, score, 0.0), "terminated": fail.astype(jnp.float32),
+            "score": score, "terminated": fail.astype(jnp.float32),
             "truncated": trunc.astype(jnp.float32), "nonfinite": (~finite).astype(jnp.float32),
-            "pushes": push.astype(jnp.float32), "body_contacts": n_body_contacts,
+            "pushes": push.astype(jnp.float32),
             **{f"track/{k}": jnp.where(finite, ev[k], 0.0) for k in metrics.ERROR_KEYS},
         })
         info = dict(
@@ -255,6 +219,57 @@ class TrackingEnv:
         info["proprio_hist"] = hist
         obs = jax.tree.map(lambda x: jnp.where(finite, x, 0.0), obs)
         return data, obs, reward, done.astype(jnp.float32), trunc.astype(jnp.float32), met, info
+
+    def _act_and_push(self, data, info, action, ext_kick, k_push, k_int):
+        """PD targets (with the env's DR offsets) for `substeps` physics steps on its DR model, then a root
+        velocity kick when the push timer (every 1–3 s) is due, plus any external kick."""
+        cfg, s, rc = self.cfg, self.spec, self.cfg.randomization
+        dr: randomize.DRParams = info["dr"]
+        m = randomize.model_for(self.mx, dr, jnp.asarray(self._colliding), self._com_body_id) \
+            if rc.enabled else self.mx
+        target = jnp.asarray(s.default_joint_pos) + dr.joint_offset + jnp.asarray(s.action_scale) * action
+        data = sim.control_step(m, data, target, cfg.substeps)
+        steps = info["steps"] + 1
+        push = (steps >= info["next_push"]) & rc.push & rc.enabled
+        kick = jnp.where(push, randomize.push_kick(k_push, rc), 0.0) + ext_kick
+        data = data.replace(qvel=data.qvel.at[:6].add(kick))
+        next_push = jnp.where(push, steps + randomize.push_interval(k_int, rc, self.control_dt), info["next_push"])
+        return data, steps, push, kick, next_push
+
+    def _reward(self, rs, ref, action, last_action, contacts, finite):
+        """-> (reward, tracking score, reward metrics): the tracking terms, the regularizers (action rate,
+        joint limits, undesired contacts while the reference is up) and the optional joint-position term;
+        zero where the state is not finite."""
+        cfg, s, rcfg = self.cfg, self.spec, self.cfg.reward
+        terms = rewards.tracking_terms(rs, ref, rcfg)
+        n_body_contacts = jnp.sum(contacts[len(s.foot_geom_ids):])
+        undesired = jnp.where(ref.root_pos[2] > cfg.undesired_contact_height, n_body_contacts, 0.0)
+        reg = jnp.stack([
+            rcfg.action_rate * rewards.action_rate(action, last_action),
+            rcfg.joint_limit * rewards.joint_limit_violation(rs.joint_pos, s.joint_lower, s.joint_upper),
+            rcfg.undesired_contact * undesired,
+        ])
+        score = jnp.where(finite, rewards.tracking_score(terms, rcfg), 0.0)
+        joint = rewards.joint_pos_term(rs.joint_pos, ref.joint_pos, rcfg) if rcfg.joint_pos else 0.0
+        reward = jnp.where(finite, jnp.sum(terms) + jnp.sum(reg) + joint, 0.0)
+        met = {f"reward/{n}": jnp.where(finite, t, 0.0) for n, t in zip(rewards.TERMS, terms)}
+        met.update({"reward/action_rate": reg[0], "reward/joint_limit": reg[1], "reward/undesired_contact": reg[2],
+                    "body_contacts": n_body_contacts})
+        if rcfg.joint_pos:  # the optional term (rewards module docstring); logged only when on
+            met["reward/joint_pos"] = jnp.where(finite, joint, 0.0)
+        return reward, score, met
+
+    def _failed(self, rs, ref, steps):
+        """Failure termination (after `min_steps`): root height, tilt (projected gravity z) or an end
+        effector's height too far from the reference."""
+        tc = self.cfg.termination
+        gz = rot.projected_gravity(rs.root_quat)[2]
+        gz_ref = rot.projected_gravity(ref.root_quat)[2]
+        return (
+            (jnp.abs(rs.root_pos[2] - ref.root_pos[2]) > tc.root_height)
+            | (jnp.abs(gz - gz_ref) > tc.root_tilt)
+            | jnp.any(jnp.abs(rs.body_pos[self._ee, 2] - ref.body_pos[self._ee, 2]) > tc.end_effector_height)
+        ) & (steps >= tc.min_steps)
 
     # ------------------------------------------------------------------ batched API
     def _blank_batch(self, forward: bool = True) -> mjx.Data:

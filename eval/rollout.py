@@ -160,50 +160,32 @@ class Runner:
         is still built from the reference frame, as at an env reset)."""
         if not self._warm:
             self.warmup(clip)
-        m, d, obsr = self.model, self.data, self.observer
-        L, W = clip.length, int(self.env_cfg.window)
+        if self.planner is not None and int(cfg.replan_every) < 1:
+            raise ValueError(f"replan_every must be >= 1, got {int(cfg.replan_every)}")
+        L = clip.length
         fall_frames = int(round(cfg.fall_seconds * clip.fps)) if math.isfinite(cfg.fall_seconds) else math.inf
         kicks = cfg.push.kicks(L, self.control_dt, seed)
-        planner = self.planner
-        n_exec = int(cfg.replan_every)
-        if planner is not None and n_exec < 1:
-            raise ValueError(f"replan_every must be >= 1, got {n_exec}")
-        buf_len = hz.buffer_length(planner.horizon_frames, W, n_exec) if planner is not None else 0
+        ref = _ReferenceFeed(self, clip, int(cfg.replan_every), seed)
         params, norm = self.tracker.params, self.tracker.normalizer
-        act_reset, act_step = self._act[True], self._act[False]
         errors = np.zeros((L, 5), np.float32)
-        qpos_trace = np.zeros((L, m.nq)) if cfg.record else None
+        qpos_trace = np.zeros((L, self.model.nq)) if cfg.record else None
         windows = [] if cfg.record_windows else None
-        sim = np.empty(obsr.sim_layout.size, np.float32)
+        sim = np.empty(self.observer.sim_layout.size, np.float32)
         t0_wall = time.perf_counter()
-        self._set_state(clip, 0)
-        if init_qpos is not None:
-            d.qpos[:] = init_qpos
-            d.qvel[:] = 0.0
-            mujoco.mj_forward(m, d)
-        bad0 = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
-        last_action = jnp.zeros(NJ)
-        hist = jnp.zeros((self.env_cfg.history, 93))
-        t, fail_run, buf, buf_t0 = 0, 0, None, 0
-        stopped, unstable, replans = False, False, 0
+        self._start(clip, init_qpos)
+        bad0 = self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
+        last_action, hist = jnp.zeros(NJ), jnp.zeros((self.env_cfg.history, 93))
+        t, fail_run, stopped, unstable = 0, 0, False, False
         while True:
-            obsr.sim_row(d, sim)
-            if planner is not None:
-                if t % n_exec == 0:
-                    buf = hz.fill_buffer(planner(sim, clip.win, t, seed), clip.win, t, buf_len)
-                    buf_t0 = t
-                    replans += 1
-                win = hz.buffer_window(buf, buf_t0, t, W)
-            else:
-                win = clip.win[window_indices(t, L, W)]
+            self.observer.sim_row(self.data, sim)
+            win = ref.window(sim, t)
             if windows is not None:
                 windows.append(np.array(win))
-            fn = act_reset if t == 0 else act_step
+            fn = self._act[t == 0]
             out, last_action, hist = self._step(fn, params, norm, sim, clip.frames[t], win, last_action, hist)
-            errors[t, :4] = out[OUT_ERRORS]
-            errors[t, 4] = out[OUT_COMPLETED]
+            errors[t, :4], errors[t, 4] = out[OUT_ERRORS], out[OUT_COMPLETED]
             if qpos_trace is not None:
-                qpos_trace[t] = d.qpos
+                qpos_trace[t] = self.data.qpos
             fail_run = 0 if out[OUT_COMPLETED] > 0.5 else fail_run + 1
             if fail_run > fall_frames:
                 stopped = True
@@ -212,28 +194,64 @@ class Runner:
                 break
             if cfg.kinematic:
                 self._pin(clip, t + 1)
-            else:
-                d.ctrl[self._act_ids] = self._q0 + self._scale * out[:NJ]
-                for _ in range(self.substeps):
-                    mujoco.mj_step(m, d)
-                kick = kicks.get(t + 1)
-                if kick is not None:
-                    d.qvel[:3] += kick
-                if (d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number != bad0
-                        or not (np.all(np.isfinite(d.qpos)) and np.all(np.abs(d.qvel) < 1e3))):
-                    unstable = stopped = True  # frames from t + 1 on count as not completed
-                    break
+            elif not self._physics_step(out[:NJ], kicks.get(t + 1), bad0):
+                unstable = stopped = True  # frames from t + 1 on count as not completed
+                break
             t += 1
-        wall = time.perf_counter() - t0_wall
-        n = t + 1
-        err = {k: errors[:n, i].astype(np.float64) for i, k in enumerate(metrics.ERROR_KEYS)}
-        err["completed"] = errors[:n, 4] > 0.5
-        summary = metrics.summarize(err, L)
-        res = dict(summary, clip=clip.name, category=clip.category, simulated=n, stopped=stopped,
-                   unstable=unstable, pushes=sum(1 for s in kicks if s < n), replans=replans, wall_s=wall,
-                   sim_s=n / clip.fps, errors=errors[:n])
+        res = self._summary(clip, errors[:t + 1], kicks, time.perf_counter() - t0_wall)
+        res.update(stopped=stopped, unstable=unstable, replans=ref.replans)
         if qpos_trace is not None:
-            res["qpos"] = qpos_trace[:n]
+            res["qpos"] = qpos_trace[:t + 1]
         if windows is not None:
             res["windows"] = np.stack(windows)
         return res
+
+    def _start(self, clip: ClipRef, init_qpos: np.ndarray | None) -> None:
+        """The episode's first state: the clip's first frame, or `init_qpos` at rest."""
+        self._set_state(clip, 0)
+        if init_qpos is not None:
+            self.data.qpos[:] = init_qpos
+            self.data.qvel[:] = 0.0
+            mujoco.mj_forward(self.model, self.data)
+
+    def _physics_step(self, action: np.ndarray, kick: np.ndarray | None, bad0: int) -> bool:
+        """PD targets for `substeps` physics steps, then the push if due; False when the physics blew up
+        (MuJoCo's bad-acceleration reset, a non-finite state or |qvel| >= 1e3)."""
+        m, d = self.model, self.data
+        d.ctrl[self._act_ids] = self._q0 + self._scale * action
+        for _ in range(self.substeps):
+            mujoco.mj_step(m, d)
+        if kick is not None:
+            d.qvel[:3] += kick
+        return (d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number == bad0
+                and bool(np.all(np.isfinite(d.qpos))) and bool(np.all(np.abs(d.qvel) < 1e3)))
+
+    def _summary(self, clip: ClipRef, errors: np.ndarray, kicks: dict, wall: float) -> dict[str, Any]:
+        """metrics.summarize over the simulated frames (the rest count as not completed), plus counts."""
+        n = len(errors)
+        err = {k: errors[:, i].astype(np.float64) for i, k in enumerate(metrics.ERROR_KEYS)}
+        err["completed"] = errors[:, 4] > 0.5
+        return dict(metrics.summarize(err, clip.length), clip=clip.name, category=clip.category, simulated=n,
+                    pushes=sum(1 for s in kicks if s < n), wall_s=wall, sim_s=n / clip.fps, errors=errors)
+
+
+class _ReferenceFeed:
+    """The window the tracker reads at step t: the clip's own frames, or (with a planner) the generator's
+    densified plan, replanned every `replan_every` control steps into a buffer (`eval.heracles`)."""
+
+    def __init__(self, runner: Runner, clip: ClipRef, replan_every: int, seed: int):
+        self.planner, self.clip, self.n_exec, self.seed = runner.planner, clip, replan_every, seed
+        self.W = int(runner.env_cfg.window)
+        self.buf_len = hz.buffer_length(self.planner.horizon_frames, self.W, replan_every) \
+            if self.planner is not None else 0
+        self.buf, self.buf_t0, self.replans = None, 0, 0
+
+    def window(self, sim: np.ndarray, t: int):
+        clip = self.clip
+        if self.planner is None:
+            return clip.win[window_indices(t, clip.length, self.W)]
+        if t % self.n_exec == 0:
+            self.buf = hz.fill_buffer(self.planner(sim, clip.win, t, self.seed), clip.win, t, self.buf_len)
+            self.buf_t0 = t
+            self.replans += 1
+        return hz.buffer_window(self.buf, self.buf_t0, t, self.W)

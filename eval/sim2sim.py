@@ -303,18 +303,10 @@ def speed(methods: Sequence[MethodSpec], sets: dict, seconds: float, seed: int, 
     return rows
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    t_start = time.perf_counter()
-    log = parallel.cli_start(args.quiet)
+def _load_sets(args: argparse.Namespace, methods: list, source: str, log) -> tuple[dict, str]:
+    """The evaluation sets of `args.motions` (or the synthetic corpus) -> (sets, corpus description)."""
     from heracles_jax.motion import load_motions
 
-    methods, source = resolve_methods(args, log)
-    methods = skip_missing_folders(methods, log)
-    check_methods(methods)
-    baseline = args.baseline or methods[0].name
-    if baseline not in [m.name for m in methods]:
-        raise SystemExit(f"error: --baseline {baseline!r} is not one of {[m.name for m in methods]}")
     with cli.bad_input(prefix="--motions: "):
         lib, meta = load_motions(list(args.motions) if args.motions else None)
     sweep = any(p > 0 for p in args.push_sweep)
@@ -326,23 +318,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         + (" @" + ",".join(f"{k}={v}" for k, v in m.options) if m.options else "") for m in methods))
     log(f"motions: {corpus}; sets: " + ", ".join(f"{k} ({len(v)} clips, {sum(c.seconds for c in v):.0f} s)"
                                                  for k, v in sets.items()))
-    out = pathlib.Path(args.out)
-    if args.speed:
-        rows = speed(methods, sets, args.speed_seconds, args.seed, log)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "speed.json").write_text(json.dumps(rows, indent=2))
-        return 0
-    rollout = RolloutConfig(fall_seconds=args.fall_seconds, seed=args.seed)
-    jobs = make_jobs(methods, sets, rollout, args.push_sweep, args.push_set, args.push_interval, args.seed,
-                     args.video, out / "videos", args.record, out / trajectories.DIRNAME)
-    motion_s = sum(j.clip.seconds for j in jobs)
-    log(f"{len(jobs)} rollouts ({motion_s:.0f} s of motion) on {args.workers} worker(s) ...")
-    t0 = time.perf_counter()
-    results = parallel.run_jobs(jobs, workers=args.workers, cache_dir=parallel.default_cache_dir(),
-                                progress=None if args.quiet else parallel.print_progress)
-    wall = time.perf_counter() - t0
-    from eval import report
+    return sets, corpus
 
+
+def _write_report(args, out: pathlib.Path, methods: list, baseline: str, source: str, corpus: str,
+                  sets: dict, jobs: list, results: list, wall: float, t_start: float, log) -> dict:
+    """results.md / results.json (+ the trajectory index and the plan-fidelity section) -> their paths."""
+    from eval import plan_fidelity, report  # plan_fidelity: open-loop fidelity of every generator (#12)
+
+    motion_s = sum(j.clip.seconds for j in jobs)
     meta_info = dict(corpus=corpus, methods_source=source, seed=args.seed, workers=args.workers,
                      solver=list(args.solver),
                      sets={k: [c.name for c in v] for k, v in sets.items()}, push_sweep=list(args.push_sweep),
@@ -361,14 +345,42 @@ def main(argv: Sequence[str] | None = None) -> int:
         paths["trajectories"] = trajectories.write_index(out / trajectories.DIRNAME, [
             trajectories.index_entry(r, j.clip.length, j.clip.fps) for j, r in zip(jobs, results)
             if r.get("trajectory")])
-    from eval import plan_fidelity  # open-loop plan fidelity of every method with a generator (#12)
-
     probed = [m for m in methods if not is_onnx(m.generator)]  # the probe runs the JAX generator's sampler
     fidelity = plan_fidelity.eval_section(probed, sets.get("full") or next(iter(sets.values())), args.seed,
                                           log=log)
     if fidelity:
         with paths["md"].open("a") as f:
             f.write("\n" + fidelity)
+    return paths
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    t_start = time.perf_counter()
+    log = parallel.cli_start(args.quiet)
+    methods, source = resolve_methods(args, log)
+    methods = skip_missing_folders(methods, log)
+    check_methods(methods)
+    baseline = args.baseline or methods[0].name
+    if baseline not in [m.name for m in methods]:
+        raise SystemExit(f"error: --baseline {baseline!r} is not one of {[m.name for m in methods]}")
+    sets, corpus = _load_sets(args, methods, source, log)
+    out = pathlib.Path(args.out)
+    if args.speed:
+        rows = speed(methods, sets, args.speed_seconds, args.seed, log)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "speed.json").write_text(json.dumps(rows, indent=2))
+        return 0
+    rollout = RolloutConfig(fall_seconds=args.fall_seconds, seed=args.seed)
+    jobs = make_jobs(methods, sets, rollout, args.push_sweep, args.push_set, args.push_interval, args.seed,
+                     args.video, out / "videos", args.record, out / trajectories.DIRNAME)
+    log(f"{len(jobs)} rollouts ({sum(j.clip.seconds for j in jobs):.0f} s of motion) on {args.workers} "
+        "worker(s) ...")
+    t0 = time.perf_counter()
+    results = parallel.run_jobs(jobs, workers=args.workers, cache_dir=parallel.default_cache_dir(),
+                                progress=None if args.quiet else parallel.print_progress)
+    wall = time.perf_counter() - t0
+    paths = _write_report(args, out, methods, baseline, source, corpus, sets, jobs, results, wall, t_start, log)
     if not args.quiet:
         print(paths["md"].read_text())
     log("wrote " + ", ".join(str(p) for p in paths.values()) +

@@ -167,6 +167,34 @@ def plot_curves(rows: list[dict[str, Any]], path: pathlib.Path, title: str) -> N
     plt.close(fig)
 
 
+def _init_or_restore(cfg: GeneratorConfig, opt, stats, ckpt_dir: pathlib.Path, resume: bool, out):
+    """A fresh train state, or (resume) the latest committed checkpoint's state and stats."""
+    state = flow.init_train_state(cfg, opt, cfg.train.seed)
+    if not resume:
+        return state, stats
+    if ckpt.latest_step(ckpt_dir) is None:
+        raise FileNotFoundError(f"--resume {out}: no committed checkpoint in {ckpt_dir}")
+    restored = ckpt.restore(ckpt_dir, {"train": state, "stats": stats}, config=cfg.to_dict(),
+                            ignore_config_keys=("train",))
+    return restored["train"], restored["stats"]
+
+
+def _curve_row(cfg: GeneratorConfig, step: int, n: int, train_size: int, train_loss: float,
+               val_loss: float | None, lr: float, dt: float, elapsed: float) -> dict[str, str]:
+    """One curves.csv row (CSV_FIELDS) after a chunk of n steps that took dt seconds."""
+    return dict(step=step, epoch=f"{step * cfg.train.batch_size / train_size:.3f}",
+                train_loss=f"{train_loss:.6g}", val_loss=f"{val_loss:.6g}" if val_loss is not None else "",
+                lr=f"{lr:.4g}", samples_per_s=f"{n * cfg.train.batch_size / dt:.1f}", elapsed_s=f"{elapsed:.1f}")
+
+
+def _progress_bar(cfg: GeneratorConfig, total: int, initial: int, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, desc=f"generator[{cfg.name}]")
+
+
 def run(cfg: GeneratorConfig, motion: ds.MotionArrays, out: str | os.PathLike, resume: bool = False,
         progress: bool = True, cache_dir: Any = None, stop_at: int | None = None) -> dict[str, Any]:
     """Train (or resume) into `out`; returns a summary dict. `stop_at` ends early at that step (tests)."""
@@ -177,33 +205,18 @@ def run(cfg: GeneratorConfig, motion: ds.MotionArrays, out: str | os.PathLike, r
                                         progress=progress)
     n_total = flow.total_steps(cfg.train, train.size)
     opt = flow.make_optimizer(cfg.train, n_total)
-    state = flow.init_train_state(cfg, opt, cfg.train.seed)
-    stats = ds.compute_stats(train, jax.random.PRNGKey(cfg.train.seed + 1), cfg)
     ckpt_dir = out / "checkpoints"
-    cfg_json = cfg.to_dict()
-    if resume:
-        if ckpt.latest_step(ckpt_dir) is None:
-            raise FileNotFoundError(f"--resume {out}: no committed checkpoint in {ckpt_dir}")
-        restored = ckpt.restore(ckpt_dir, {"train": state, "stats": stats}, config=cfg_json,
-                                ignore_config_keys=("train",))
-        state, stats = restored["train"], restored["stats"]
+    stats = ds.compute_stats(train, jax.random.PRNGKey(cfg.train.seed + 1), cfg)
+    state, stats = _init_or_restore(cfg, opt, stats, ckpt_dir, resume, out)
     (out / "config.json").write_text(cfg.to_json())
-    step0 = int(state.step)
-    rows = _read_rows(out / "curves.csv", step0) if resume else []
+    step = last_ckpt = int(state.step)
+    rows = _read_rows(out / "curves.csv", step) if resume else []
     # TensorBoard beside curves.csv, same column names; a resumed run hides the steps after its checkpoint
-    tb = runlog.TensorBoardLog(out, "curves", resume=resume, purge_step=step0 + 1 if resume else None)
-    n_params = param_count(cfg)
+    tb = runlog.TensorBoardLog(out, "curves", resume=resume, purge_step=step + 1 if resume else None)
     ev_val = flow.make_eval_loss(cfg, val.size, cfg.train.val_batches) if val is not None else None
     end = n_total if stop_at is None else min(n_total, stop_at)
     chunks: dict[int, Any] = {}
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=n_total, initial=step0, unit="step", dynamic_ncols=True,
-                   desc=f"generator[{cfg.name}]")
-    step = step0
-    last_ckpt = step0
+    bar = _progress_bar(cfg, n_total, step, progress)
     train_loss = float("nan")
     while step < end:
         n = min(cfg.train.log_every - step % cfg.train.log_every, end - step)
@@ -216,37 +229,36 @@ def run(cfg: GeneratorConfig, motion: ds.MotionArrays, out: str | os.PathLike, r
             raise FloatingPointError(f"generator training diverged at step {step + n}: loss {train_loss}")
         dt = max(time.time() - t0, 1e-9)
         step += n
-        val_loss = float(ev_val(state.params, val, stats)) if ev_val is not None else float("nan")
-        rows.append(dict(step=step, epoch=f"{step * cfg.train.batch_size / train.size:.3f}",
-                         train_loss=f"{train_loss:.6g}",
-                         val_loss=f"{val_loss:.6g}" if val is not None else "",
-                         lr=f"{float(metrics['lr']):.4g}",
-                         samples_per_s=f"{n * cfg.train.batch_size / dt:.1f}",
-                         elapsed_s=f"{time.time() - t_start:.1f}"))
+        val_loss = float(ev_val(state.params, val, stats)) if ev_val is not None else None
+        rows.append(_curve_row(cfg, step, n, train.size, train_loss, val_loss, float(metrics["lr"]), dt,
+                               time.time() - t_start))
         tb.write({k: float(v) for k, v in rows[-1].items() if v != ""}, step=step)
         if bar is not None:
             bar.update(n)
-            bar.set_postfix(loss=f"{train_loss:.4f}", val=f"{val_loss:.4f}",
+            bar.set_postfix(loss=f"{train_loss:.4f}", val=f"{val_loss if val_loss is not None else float('nan'):.4f}",
                             samples_s=f"{n * cfg.train.batch_size / dt:.0f}")
-        every = cfg.train.ckpt_every
-        if (every and step - last_ckpt >= every) or step == end:
+        if (cfg.train.ckpt_every and step - last_ckpt >= cfg.train.ckpt_every) or step == end:
             _write_rows(out / "curves.csv", rows)
             if step not in ckpt.all_steps(ckpt_dir):
-                ckpt.save(ckpt_dir, step, {"train": state, "stats": stats}, cfg_json)
+                ckpt.save(ckpt_dir, step, {"train": state, "stats": stats}, cfg.to_dict())
             last_ckpt = step
     if bar is not None:
         bar.close()
     tb.close()
+    return _finish(cfg, out, rows, state, stats, dict(step=step, total_steps=n_total, train_loss=train_loss,
+                   num_train=info.num_train, num_val=info.num_val, train_clips=info.train_clips,
+                   val_clips=info.val_clips, elapsed_s=time.time() - t_start))
+
+
+def _finish(cfg: GeneratorConfig, out: pathlib.Path, rows: list, state, stats, summary: dict) -> dict[str, Any]:
+    """curves.csv + curves.png + generator.msgpack; the summary dict `run` returns."""
     _write_rows(out / "curves.csv", rows)
+    n_params = param_count(cfg)
     if rows:
-        title = f"generator {cfg.name} ({cfg.state_dim}-D, {n_params / 1e6:.2f} M)"
-        plot_curves(rows, out / "curves.png", title)
+        plot_curves(rows, out / "curves.png", f"generator {cfg.name} ({cfg.state_dim}-D, {n_params / 1e6:.2f} M)")
     save_generator(out / "generator.msgpack", state.params, stats, cfg)
-    return dict(step=step, total_steps=n_total, train_loss=train_loss,
-                val_loss=float(rows[-1]["val_loss"]) if rows and rows[-1]["val_loss"] else float("nan"),
-                num_train=info.num_train, num_val=info.num_val, train_clips=info.train_clips,
-                val_clips=info.val_clips, params=n_params, out=str(out),
-                elapsed_s=time.time() - t_start, state=state, stats=stats)
+    val_loss = float(rows[-1]["val_loss"]) if rows and rows[-1]["val_loss"] else float("nan")
+    return dict(summary, val_loss=val_loss, params=n_params, out=str(out), state=state, stats=stats)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
