@@ -208,13 +208,7 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
     steps_per_it = cfg.ppo.num_envs * cfg.ppo.rollout_len
     steps0 = _logged_env_steps(log, start, steps_per_it)
     t_start, t_last, it_last = time.perf_counter(), time.perf_counter(), start
-    print(f"tracker: preset={cfg.preset} policy={cfg.policy} envs={cfg.ppo.num_envs} impl={cfg.env.impl} "
-          f"clips={len(meta.clip_names)} bins={env.num_bins} iterations {start}->{cfg.iterations} out={out}"
-          + (f" generator={cfg.generator.path} fraction={cfg.generator.fraction}"
-             + (f" gate={cfg.generator.gate}" if cfg.generator.gate else "") if cfg.generator.enabled else "")
-          + (f" joint_pos_reward={cfg.env.reward.joint_pos},{cfg.env.reward.joint_pos_sigma}"
-             if cfg.env.reward.joint_pos else "")
-          + (f" solver={cfg.env.solver[0]},{cfg.env.solver[1]}" if cfg.env.solver else ""))
+    print(_banner(cfg, env.num_bins, len(meta.clip_names), start, out))
     for it in range(start, cfg.iterations):
         ts, m = iteration_fn(ts)
         done = it + 1
@@ -226,17 +220,12 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
             now = time.perf_counter()
             rate = (done - it_last) * steps_per_it / max(now - t_last, 1e-9)
             t_last, it_last = now, done
-            env_steps = steps0 + (done - start) * steps_per_it
-            row = {"iteration": done, "env_steps": env_steps, "wall_s": wall0 + now - t_start,
-                   "steps_per_s": rate, **{k: v for k, v in m.items() if np.ndim(v) == 0}}
+            row = {"iteration": done, "env_steps": steps0 + (done - start) * steps_per_it,
+                   "wall_s": wall0 + now - t_start, "steps_per_s": rate,
+                   **{k: v for k, v in m.items() if np.ndim(v) == 0}}
             log.write(row)
             if not quiet:
-                extra = (f"score {row.get('episode/score', float('nan')):.3f} "
-                         f"len {row.get('episode/length', float('nan')):.1f} "
-                         f"reward {row.get('reward/mean_step', float('nan')):.3f}")
-                rest = (cfg.iterations - done) * steps_per_it
-                print(runlog.progress_line((done - start) * steps_per_it, (cfg.iterations - start) * steps_per_it,
-                                           rate, now - t_start, extra) + ("" if rest else " done"), flush=True)
+                print(_progress(row, cfg, start, steps_per_it, now - t_start), flush=True)
         if done % cfg.checkpoint_every == 0 or done == cfg.iterations or out_of_time:
             if checkpoint.latest_step(ckpt_dir) != done:
                 checkpoint.save(ckpt_dir, done, ts, conf)
@@ -249,6 +238,28 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
     runlog.plot_curves(out / "metrics.csv", out / "curves.png", "env_steps", CURVES,
                        f"tracker {cfg.preset}/{cfg.policy}")
     return ts
+
+
+def _banner(cfg: TrackerConfig, num_bins: int, num_clips: int, start: int, out: pathlib.Path) -> str:
+    """The run's first line: preset, sizes, iterations and every non-default recipe switch."""
+    g, r = cfg.generator, cfg.env.reward
+    return (f"tracker: preset={cfg.preset} policy={cfg.policy} envs={cfg.ppo.num_envs} impl={cfg.env.impl} "
+            f"clips={num_clips} bins={num_bins} iterations {start}->{cfg.iterations} out={out}"
+            + (f" generator={g.path} fraction={g.fraction}" + (f" gate={g.gate}" if g.gate else "")
+               if g.enabled else "")
+            + (f" joint_pos_reward={r.joint_pos},{r.joint_pos_sigma}" if r.joint_pos else "")
+            + (f" solver={cfg.env.solver[0]},{cfg.env.solver[1]}" if cfg.env.solver else "")
+            + (f" sampler_difficulty={cfg.sampler.difficulty}" if cfg.sampler.difficulty != "score" else ""))
+
+
+def _progress(row: dict, cfg: TrackerConfig, start: int, steps_per_it: int, elapsed: float) -> str:
+    """The progress line of a logged iteration: steps done / total, rate, ETA, episode score and length."""
+    done = row["iteration"]
+    extra = (f"score {row.get('episode/score', float('nan')):.3f} "
+             f"len {row.get('episode/length', float('nan')):.1f} "
+             f"reward {row.get('reward/mean_step', float('nan')):.3f}")
+    return runlog.progress_line((done - start) * steps_per_it, (cfg.iterations - start) * steps_per_it,
+                                row["steps_per_s"], elapsed, extra) + ("" if cfg.iterations - done else " done")
 
 
 def _logged_env_steps(log: runlog.CsvLog, start: int, steps_per_it: int) -> int:

@@ -38,7 +38,7 @@ def _config_of_run(p: argparse.ArgumentParser, flag: str, folder: pathlib.Path) 
         p.error(f"{flag} {folder}: {path} is not a tracker config ({e})")
 
 
-def parse(argv: list[str] | None = None, description: str | None = None) -> Args:
+def build_parser(description: str | None = None) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m train.tracker", description=description,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default=None, choices=["smoke", "gpu", "paper"], help="default smoke")
@@ -87,11 +87,44 @@ def parse(argv: list[str] | None = None, description: str | None = None) -> Args
     p.add_argument("--time-limit", type=float, default=None, metavar="S",
                    help="stop (with a checkpoint) after the first iteration that ends S seconds after the start "
                         "(building and compiling count: a wall-clock budget)")
+    return p
+
+
+def parse(argv: list[str] | None = None, description: str | None = None) -> Args:
+    p = build_parser(description)
     a = p.parse_args(argv)
     if a.time_limit is not None and a.time_limit < 0:
         p.error(f"--time-limit must be >= 0 seconds, got {a.time_limit}")
     if a.resume and a.cont:
         p.error("--resume and --continue exclude each other (exact resume vs. learner state with fresh envs)")
+    cfg, out = _base_config(p, a)
+    if a.motions:  # a new run's corpus, or --continue's at another path (checked clip for clip when it loads)
+        cfg = dataclasses.replace(cfg, motions=tuple(cli.portable_path(m) for m in a.motions))
+    if a.checkpoint_every:
+        cfg = dataclasses.replace(cfg, checkpoint_every=a.checkpoint_every)
+    cfg = _with_generator_args(p, a, cfg)
+    if a.joint_pos_reward is not None:
+        cfg = _with_joint_pos_reward(p, a, cfg)
+    if a.solver is not None:
+        cfg = _with_solver(p, a, cfg)
+    if a.sampler_difficulty is not None:
+        if a.resume:
+            p.error(f"--resume takes its config from {a.resume}/config.json; --sampler-difficulty cannot change "
+                    f"it (use --continue)")
+        cfg = dataclasses.replace(cfg, sampler=dataclasses.replace(cfg.sampler, difficulty=a.sampler_difficulty))
+    if a.critic_lr_fixed and not a.resume:
+        cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, critic_lr_follows_kl=False))
+    if a.iterations is not None or a.steps is not None:
+        n = a.iterations if a.iterations is not None else -(-a.steps // (cfg.ppo.num_envs * cfg.ppo.rollout_len))
+        cfg = dataclasses.replace(cfg, iterations=n)
+    return Args(cfg, out, a.resume is not None, a.overwrite, a.time_limit,
+                pathlib.Path(a.cont) if a.cont else None)
+
+
+def _base_config(p: argparse.ArgumentParser, a: argparse.Namespace) -> tuple[TrackerConfig, pathlib.Path]:
+    """The run's config before the recipe flags -> (config, out): a preset's (with --envs, --impl, --seed,
+    --dtype), or that of the run in --resume / --continue (which only --impl, and for --continue --envs
+    and --dtype, may change)."""
     src = a.resume or a.cont
     if src:
         fixed = ("preset", "policy", "seed") + (("motions", "envs", "dtype") if a.resume else ())
@@ -118,27 +151,7 @@ def parse(argv: list[str] | None = None, description: str | None = None) -> Args
             cfg = dataclasses.replace(cfg, seed=a.seed)
         if a.dtype:
             cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, dtype=a.dtype))
-    if a.motions:  # a new run's corpus, or --continue's at another path (checked clip for clip when it loads)
-        cfg = dataclasses.replace(cfg, motions=tuple(cli.portable_path(m) for m in a.motions))
-    if a.checkpoint_every:
-        cfg = dataclasses.replace(cfg, checkpoint_every=a.checkpoint_every)
-    cfg = _with_generator_args(p, a, cfg)
-    if a.joint_pos_reward is not None:
-        cfg = _with_joint_pos_reward(p, a, cfg)
-    if a.solver is not None:
-        cfg = _with_solver(p, a, cfg)
-    if a.sampler_difficulty is not None:
-        if a.resume:
-            p.error(f"--resume takes its config from {a.resume}/config.json; --sampler-difficulty cannot change "
-                    f"it (use --continue)")
-        cfg = dataclasses.replace(cfg, sampler=dataclasses.replace(cfg.sampler, difficulty=a.sampler_difficulty))
-    if a.critic_lr_fixed and not a.resume:
-        cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, critic_lr_follows_kl=False))
-    if a.iterations is not None or a.steps is not None:
-        n = a.iterations if a.iterations is not None else -(-a.steps // (cfg.ppo.num_envs * cfg.ppo.rollout_len))
-        cfg = dataclasses.replace(cfg, iterations=n)
-    return Args(cfg, out, a.resume is not None, a.overwrite, a.time_limit,
-                pathlib.Path(a.cont) if a.cont else None)
+    return cfg, out
 
 
 def _with_joint_pos_reward(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
