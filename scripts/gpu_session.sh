@@ -51,14 +51,15 @@ pack() {
   for run in "$HJ"/tracker "$HJ"/tracker_* "$HJ"/gen*; do
     [ -d "$run" ] && [ "$run" -nt "$HJ/.call_start" ] || continue
     name=$(basename "$run"); mkdir -p "$R/$name"
-    # everything but checkpoints and the learner parts (returned beside the tarball), files under 12 MB
-    # (tracker_ft: no policy.msgpack, its learner state ft_learner.* holds the actor and normalizer)
-    skip=(); [ "$name" = tracker_ft ] && skip=(! -name policy.msgpack)
+    # everything but checkpoints and the learner parts (returned beside the tarball), files under 12 MB; no
+    # policy.msgpack where a learner state comes back (it holds the actor and normalizer: train.export_policy
+    # writes the policy again), so that three learner states and the tarball stay under the 64 MiB of a call
+    skip=(); [ -f "$run/learner.json" ] && skip=(! -name policy.msgpack)
     (cd "$run" && find . -maxdepth 1 -type f -size -12M ! -name 'learner.*' ${skip[@]+"${skip[@]}"} -exec cp {} "$R/$name/" \;)
     find "$run" -maxdepth 1 -type f -size +12M -exec ls -la {} \; > "$R/$name/not_returned.txt"
     du -sh "$run"/ckpt* "$run"/checkpoints* 2>/dev/null > "$R/$name/checkpoint_sizes.txt"
   done
-  [ -f "$HJ/tracker/learner.json" ] && cp "$HJ"/tracker/learner.* "$OUT/"
+  [ -f "$HJ/tracker/learner.json" ] && [ "$HJ/tracker" -nt "$HJ/.call_start" ] && cp "$HJ"/tracker/learner.* "$OUT/"
   # the other runs' learner states as <name>_learner.*: the FT sibling (ft_) and the baselines (issue #14: they
   # continue in the next session from checkpoints/tracker_<name>)
   for run in "$HJ"/tracker_*; do
@@ -81,6 +82,8 @@ pack() {
   nvidia-smi > "$R/nvidia-smi.txt" 2>&1
   tar czf "$OUT/results.tar.gz" -C "$R" . && rm -rf "$R"
   ls -la "$OUT"
+  local mib=$(( $(du -cb "$OUT"/* | tail -n 1 | cut -f1) / 1048576 ))
+  [ "$mib" -gt 63 ] && echo "WARNING: $mib MiB in \$OUT, over the 64 MiB that come back: fetch in a second call"
 }
 mjx_push() {  # $1: seconds. Issue #16: CR vs push size (full set, PUSH_REPEATS direction draws per window and
   # size) of the MJX_ROWS of MJX_CKPTS (default: iFSQ, Heracles gated and always-on Heracles of checkpoints/),

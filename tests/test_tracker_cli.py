@@ -302,3 +302,15 @@ def test_joint_pos_reward_solver_and_sampler_flags(tmp_path, monkeypatch):
     for flag, val in (("--joint-pos-reward", "1"), ("--solver", "10,20"), ("--sampler-difficulty", "failure")):
         with pytest.raises(SystemExit):
             tracker.parse(["--resume", str(plain.out), flag, val])
+
+
+def test_progress_line_of_a_long_continued_run_uses_python_integers():
+    """A logged row carries the device's int32 'iteration' among its metrics; the step counts of a run past
+    2^31 env steps (here 1,808 of 100,000 iterations × 393,216) must not be computed from it (the GPU
+    campaign of 2026-12-19 crashed on its first progress line with an int32 overflow)."""
+    cfg = dataclasses.replace(tracker.TrackerConfig.preset_config("gpu", "ifsq"), iterations=100_000)
+    steps_per_it = cfg.ppo.num_envs * cfg.ppo.rollout_len
+    row = {"iteration": np.int32(1808), "steps_per_s": 1.6e5, "episode/score": np.float32(0.45)}
+    line = tracker._progress(row, 1808, cfg, 1601, steps_per_it, 30.0)
+    assert line.startswith(f"[{207 * steps_per_it}/{(100_000 - 1601) * steps_per_it}]"), line
+    assert "score 0.450" in line

@@ -225,7 +225,7 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
                    **{k: v for k, v in m.items() if np.ndim(v) == 0}}
             log.write(row)
             if not quiet:
-                print(_progress(row, cfg, start, steps_per_it, now - t_start), flush=True)
+                print(_progress(row, done, cfg, start, steps_per_it, now - t_start), flush=True)
         if done % cfg.checkpoint_every == 0 or done == cfg.iterations or out_of_time:
             if checkpoint.latest_step(ckpt_dir) != done:
                 checkpoint.save(ckpt_dir, done, ts, conf)
@@ -252,9 +252,8 @@ def _banner(cfg: TrackerConfig, num_bins: int, num_clips: int, start: int, out: 
             + (f" sampler_difficulty={cfg.sampler.difficulty}" if cfg.sampler.difficulty != "score" else ""))
 
 
-def _progress(row: dict, cfg: TrackerConfig, start: int, steps_per_it: int, elapsed: float) -> str:
+def _progress(row: dict, done: int, cfg: TrackerConfig, start: int, steps_per_it: int, elapsed: float) -> str:
     """The progress line of a logged iteration: steps done / total, rate, ETA, episode score and length."""
-    done = row["iteration"]
     extra = (f"score {row.get('episode/score', float('nan')):.3f} "
              f"len {row.get('episode/length', float('nan')):.1f} "
              f"reward {row.get('reward/mean_step', float('nan')):.3f}")
