@@ -22,21 +22,20 @@ the batch's wall time divided by its rollouts (throughput, compile excluded); re
 
 from __future__ import annotations
 
-import os
+# No JAX_PLATFORMS default here (unlike the CPU evaluator's modules): this evaluator is the GPU one, and JAX's
+# own choice (the GPU where there is one) is what it needs. Until 2026-12-19 it forced the CPU, so on the GPU
+# machine `mjx-push` ran MJX-warp on the host and timed out.
+import argparse
+import dataclasses
+import pathlib
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
-
-import argparse  # noqa: E402
-import dataclasses  # noqa: E402
-import pathlib  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Sequence  # noqa: E402
-from typing import Any, NamedTuple  # noqa: E402
-
-from eval.policy import MethodSpec  # noqa: E402
-from eval.sets import ClipRef, PushConfig, add_protocol_args, solver_note, stable_seed  # noqa: E402
-from heracles_jax import cli, metrics  # noqa: E402
+from eval.policy import MethodSpec
+from eval.sets import ClipRef, PushConfig, add_protocol_args, solver_note, stable_seed
+from heracles_jax import cli, metrics
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 SPEED = ("Evaluation speed (MJX batch throughput: batch wall time shared by its rollouts, compile excluded)",

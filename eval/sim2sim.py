@@ -29,7 +29,7 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported anywhere (headless rendering)
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# JAX_PLATFORMS=cpu is set by main(), not on import: eval.mjx_eval (the GPU evaluator) imports this module
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
@@ -355,6 +355,7 @@ def _write_report(args, out: pathlib.Path, methods: list, baseline: str, source:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")  # the policy runs on the host, one rollout per core
     args = build_parser().parse_args(argv)
     t_start = time.perf_counter()
     log = parallel.cli_start(args.quiet)

@@ -8,9 +8,12 @@
 # has no brax): pip download --no-deps -d .whl brax==0.14.2 jaxopt ml-collections   (0.6 MB)
 [ -d /tmp/carry ] && cp -rn /tmp/carry/. ./
 PIP=(python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site)
-if [ ! -f /tmp/site/.heracles-installed ]; then
-  "${PIP[@]}" .whl/*.whl || return 1
-  touch /tmp/site/.heracles-installed
+# each wheel once per machine: a later call that carries more wheels (e.g. one left out before) installs those
+mkdir -p /tmp/site; touch /tmp/site/.heracles-installed
+new_whl=(); for w in .whl/*.whl; do [ -f "$w" ] && ! grep -qxF "$(basename "$w")" /tmp/site/.heracles-installed && new_whl+=("$w"); done
+if [ ${#new_whl[@]} -gt 0 ]; then
+  "${PIP[@]}" "${new_whl[@]}" || return 1
+  for w in "${new_whl[@]}"; do basename "$w" >> /tmp/site/.heracles-installed; done
 fi
 # warp-lang from the three copied parts, also on a machine whose wheels an earlier call installed
 if ls /tmp/warp_part_* >/dev/null 2>&1 && [ ! -f /tmp/site/.heracles-warp ]; then

@@ -7,6 +7,7 @@ float64 drift (chaos, not bias: see the README's agreement section), so a few wi
 One compiled MJX program (reset + chunk) for the whole module."""
 
 import dataclasses
+import os
 import pathlib
 
 import numpy as np
@@ -18,6 +19,7 @@ from eval.rollout import RolloutConfig, Runner
 from eval.sets import PushConfig, build_sets, stable_seed
 from heracles_jax import metrics
 from heracles_jax.motion import default_library
+from heracles_jax.robot import REPO_ROOT
 
 pytestmark = pytest.mark.slow
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -203,3 +205,32 @@ def test_gated_row_builds_a_gated_batch_runner(tracker):
     tilt = dataclasses.replace(rows["Heracles"], options=(("gate_tilt", 0.2),))
     assert mjx_eval._runner(tilt, small, trackers).gate == (float("inf"), 0.2)
     assert len(trackers) == 1  # the tracker is loaded once and shared by the rows
+
+
+def test_the_gpu_evaluator_leaves_the_platform_to_jax_and_the_cpu_one_picks_the_host():
+    """eval.mjx_eval must run where JAX puts it (the GPU on the GPU machine): neither it nor the modules it
+    imports may set JAX_PLATFORMS (it did, through a module-level default, and the GPU push sweep ran MJX-warp
+    on the host until it timed out); `eval.sim2sim`'s own CLI still picks the CPU."""
+    import subprocess
+    import sys
+
+    probe = (
+        "import os\n"
+        "from eval import mjx_eval, sim2sim\n"
+        "a = mjx_eval.build_parser().parse_args(['--method', 'iFSQ=checkpoints/tracker/policy.msgpack'])\n"
+        "mjx_eval._methods(a)\n"
+        "print('mjx', os.environ.get('JAX_PLATFORMS'))\n"
+        "try:\n"
+        "    sim2sim.main(['--help'])\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "print('sim2sim', os.environ.get('JAX_PLATFORMS'))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "JAX_PLATFORMS"}
+    env["HERACLES_XLA_CPU_POOL"] = "0"  # as on a GPU machine: nothing initializes a backend on import
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=120,
+                         cwd=str(REPO_ROOT))
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = [ln for ln in out.stdout.splitlines() if ln.startswith(("mjx", "sim2sim"))]
+    assert lines[0] == "mjx None", out.stdout
+    assert lines[-1] == "sim2sim cpu", out.stdout
