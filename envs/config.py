@@ -47,6 +47,18 @@ class TerminationConfig:
     root_tilt: float = 0.8  # |g_z − g_z,ref| of projected gravity (BeyondMimic's orientation test)
     end_effector_height: float = 0.25  # |z − z_ref| of feet and hands (m)
     min_steps: int = 2  # no failure in the first steps after a reset
+    # "gravity_z": the root_tilt test above. It cannot see a wrong side while lying (on the back and on the
+    # belly both give g_z = 0), which the evaluator's orientation test (the angle between the two body-frame
+    # gravity directions, rotations.tilt_angle_error, failed at >= 1.2 rad) counts as a failure.
+    # "gravity_angle": that angle > tilt_angle (rad) instead (issue #13 item 4; not BeyondMimic's, not the paper's).
+    tilt_test: str = "gravity_z"
+    tilt_angle: float = 1.2
+
+    def __post_init__(self):
+        if self.tilt_test not in ("gravity_z", "gravity_angle"):
+            raise ValueError(f"termination tilt_test must be 'gravity_z' or 'gravity_angle', got {self.tilt_test!r}")
+        if not 0.0 < self.tilt_angle <= 3.1416:
+            raise ValueError(f"termination tilt_angle must be in (0, pi] rad, got {self.tilt_angle}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -260,14 +260,19 @@ class TrackingEnv:
         return reward, score, met
 
     def _failed(self, rs, ref, steps):
-        """Failure termination (after `min_steps`): root height, tilt (projected gravity z) or an end
+        """Failure termination (after `min_steps`): root height, tilt (projected gravity z, or with
+        tilt_test="gravity_angle" the evaluator's angle between the body-frame gravity directions) or an end
         effector's height too far from the reference."""
         tc = self.cfg.termination
-        gz = rot.projected_gravity(rs.root_quat)[2]
-        gz_ref = rot.projected_gravity(ref.root_quat)[2]
+        if tc.tilt_test == "gravity_angle":
+            tilted = rot.tilt_angle_error(rs.root_quat, ref.root_quat) > tc.tilt_angle
+        else:
+            gz = rot.projected_gravity(rs.root_quat)[2]
+            gz_ref = rot.projected_gravity(ref.root_quat)[2]
+            tilted = jnp.abs(gz - gz_ref) > tc.root_tilt
         return (
             (jnp.abs(rs.root_pos[2] - ref.root_pos[2]) > tc.root_height)
-            | (jnp.abs(gz - gz_ref) > tc.root_tilt)
+            | tilted
             | jnp.any(jnp.abs(rs.body_pos[self._ee, 2] - ref.body_pos[self._ee, 2]) > tc.end_effector_height)
         ) & (steps >= tc.min_steps)
 

@@ -2,6 +2,7 @@
 terminations and non-finite handling. One env, one compiled reset/step for the whole module."""
 
 import dataclasses
+import types
 
 import jax
 import jax.numpy as jnp
@@ -9,9 +10,10 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from envs.config import EnvConfig
+from envs.config import EnvConfig, TerminationConfig
 from envs.tracking import TrackingEnv
 from heracles_jax import observations, rewards, robot
+from heracles_jax import rotations as rot
 from heracles_jax.motion import default_library, uniform_bin_probs
 
 N = 8
@@ -197,3 +199,29 @@ def test_joint_pos_reward_adds_its_term(setup):
         rewards.RewardConfig(joint_pos=1.0, joint_pos_sigma=0.0)
     with pytest.raises(ValueError, match="weights and sigmas"):
         rewards.RewardConfig(weights=(1.0,))
+
+
+def test_tilt_termination_sees_the_wrong_side_only_as_a_gravity_angle(setup):
+    # lying on the belly against a reference on its back: both have g_z = 0, so BeyondMimic's g_z test (the
+    # default) lets the episode go on, while the evaluator counts every such frame as failed (tilt error pi);
+    # tilt_test="gravity_angle" terminates there, and on the side (pi/2 > 1.2 rad), and not on the reference
+    env = setup[0]
+    angle = TrackingEnv(dataclasses.replace(env.cfg, termination=TerminationConfig(tilt_test="gravity_angle")),
+                        num_envs=N)
+    y, x = np.array([0.0, 1.0, 0.0]), np.array([1.0, 0.0, 0.0])
+    back, belly = rot.quat_from_axis_angle(y, -np.pi / 2), rot.quat_from_axis_angle(y, np.pi / 2)
+    side = rot.quat_from_axis_angle(x, np.pi / 2)
+    body = jnp.zeros((env.mj_model.nbody, 3)).at[:, 2].set(0.15)
+
+    def state(q):
+        return types.SimpleNamespace(root_pos=jnp.array([0.0, 0.0, 0.15]), root_quat=jnp.asarray(q), body_pos=body)
+
+    ref = state(back)
+    for robot_q, gz_fails, angle_fails in ((back, False, False), (belly, False, True), (side, False, True)):
+        assert bool(env._failed(state(robot_q), ref, 10)) is gz_fails
+        assert bool(angle._failed(state(robot_q), ref, 10)) is angle_fails
+    assert not bool(angle._failed(state(belly), ref, 1))  # min_steps
+    with pytest.raises(ValueError, match="tilt_test"):
+        TerminationConfig(tilt_test="angle")
+    with pytest.raises(ValueError, match="tilt_angle"):
+        TerminationConfig(tilt_test="gravity_angle", tilt_angle=0.0)

@@ -265,11 +265,11 @@ def test_recorded_paths_are_relative_below_the_working_directory(tmp_path, monke
     assert b.cfg.motions == (str(outside),)
 
 
-def test_joint_pos_reward_solver_and_sampler_flags(tmp_path, monkeypatch):
-    # --joint-pos-reward W[,SIGMA] lands in env.reward, --solver I,LS in env.solver and --sampler-difficulty in
-    # sampler.difficulty, for a new run and for --continue (the learner state depends on none of them; a new
-    # difficulty restarts the sampler's statistics), all are refused with --resume, a bad value is one clear
-    # error
+def test_joint_pos_reward_solver_sampler_and_tilt_flags(tmp_path, monkeypatch):
+    # --joint-pos-reward W[,SIGMA] lands in env.reward, --solver I,LS in env.solver, --sampler-difficulty in
+    # sampler.difficulty and --tilt-termination in env.termination, for a new run and for --continue (the
+    # learner state depends on none of them; a new difficulty restarts the sampler's statistics), all are
+    # refused with --resume, a bad value is one clear error
     monkeypatch.setattr(tracker, "build", _toy_build)
     a = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "1", "--joint-pos-reward", "0.5,0.8",
                        "--out", str(tmp_path / "src")])
@@ -279,7 +279,9 @@ def test_joint_pos_reward_solver_and_sampler_flags(tmp_path, monkeypatch):
     src_ts = tracker.train(plain.cfg, plain.out, quiet=True)
     assert plain.cfg.sampler.difficulty == "score" and int(src_ts.sampler.counts.sum()) > 0
     b = tracker.parse(["--continue", str(plain.out), "--joint-pos-reward", "1", "--solver", "10,20",
-                       "--sampler-difficulty", "failure", "--iterations", "2", "--out", str(tmp_path / "next")])
+                       "--sampler-difficulty", "failure", "--tilt-termination", "gravity_angle,1.0",
+                       "--iterations", "2", "--out", str(tmp_path / "next")])
+    assert (b.cfg.env.termination.tilt_test, b.cfg.env.termination.tilt_angle) == ("gravity_angle", 1.0)
     assert (b.cfg.env.reward.joint_pos, b.cfg.env.reward.joint_pos_sigma) == (1.0, 1.0)
     assert b.cfg.env.solver == (10, 20)  # the training physics' Newton budget: not the learner's shape either
     assert b.cfg.sampler.difficulty == "failure"
@@ -289,6 +291,7 @@ def test_joint_pos_reward_solver_and_sampler_flags(tmp_path, monkeypatch):
     conf = json.loads((b.out / "config.json").read_text())
     assert conf["env"]["reward"]["joint_pos"] == 1.0 and conf["env"]["solver"] == [10, 20]
     assert conf["sampler"]["difficulty"] == "failure"
+    assert conf["env"]["termination"]["tilt_test"] == "gravity_angle"
     # what d measures also changes with the hazard's horizon (a config field, no flag); older runs lack both
     fail25 = dataclasses.replace(b.cfg.sampler, failure_horizon=25.0)
     assert tracker._restart_sampler_if_d_changed(ts, conf["sampler"], b.cfg.sampler) is ts
@@ -296,10 +299,12 @@ def test_joint_pos_reward_solver_and_sampler_flags(tmp_path, monkeypatch):
     assert int(again.sampler.counts.sum()) == 0 and int(again.sampler.iteration) == int(ts.sampler.iteration)
     assert tracker._restart_sampler_if_d_changed(src_ts, {}, plain.cfg.sampler) is src_ts
     for flag, bad in [("--joint-pos-reward", v) for v in ("x", "1,0", "-1", "1,2,3")] + \
-            [("--solver", v) for v in ("10", "10,0", "a,b")] + [("--sampler-difficulty", "fail")]:
+            [("--solver", v) for v in ("10", "10,0", "a,b")] + [("--sampler-difficulty", "fail")] + \
+            [("--tilt-termination", v) for v in ("angle", "gravity_z,1.0", "gravity_angle,x", "gravity_angle,0")]:
         with pytest.raises(SystemExit):
             tracker.parse([flag, bad])
-    for flag, val in (("--joint-pos-reward", "1"), ("--solver", "10,20"), ("--sampler-difficulty", "failure")):
+    for flag, val in (("--joint-pos-reward", "1"), ("--solver", "10,20"), ("--sampler-difficulty", "failure"),
+                      ("--tilt-termination", "gravity_angle")):
         with pytest.raises(SystemExit):
             tracker.parse(["--resume", str(plain.out), flag, val])
 

@@ -82,8 +82,8 @@ def save_learner(out: pathlib.Path, ts: Any, conf: dict, env_steps: int,
 
 def _without_batch_and_impl(conf: dict) -> dict:
     """A continued run may change the env count, the physics backend and its solver budget, the matmul dtype,
-    whether the critic's lr follows the KL factor, the optional joint-position reward and the sampler's
-    difficulty measure: none of them shapes the learner."""
+    whether the critic's lr follows the KL factor, the optional joint-position reward, the sampler's
+    difficulty measure and the tilt termination test: none of them shapes the learner."""
     conf = json.loads(json.dumps(conf))
     conf.get("ppo", {}).pop("num_envs", None)
     conf.get("env", {}).pop("impl", None)
@@ -94,6 +94,8 @@ def _without_batch_and_impl(conf: dict) -> dict:
         conf.get("env", {}).get("reward", {}).pop(k, None)
     for k in ("difficulty", "failure_horizon"):  # what the sampler's d measures (--sampler-difficulty)
         conf.get("sampler", {}).pop(k, None)
+    for k in ("tilt_test", "tilt_angle"):  # the tilt failure test (--tilt-termination): when episodes end
+        conf.get("env", {}).get("termination", {}).pop(k, None)
     conf.pop("motions", None)  # where the corpus lies; its clips are matched by build(clip_order=...)
     return conf
 
@@ -249,7 +251,9 @@ def _banner(cfg: TrackerConfig, num_bins: int, num_clips: int, start: int, out: 
                if g.enabled else "")
             + (f" joint_pos_reward={r.joint_pos},{r.joint_pos_sigma}" if r.joint_pos else "")
             + (f" solver={cfg.env.solver[0]},{cfg.env.solver[1]}" if cfg.env.solver else "")
-            + (f" sampler_difficulty={cfg.sampler.difficulty}" if cfg.sampler.difficulty != "score" else ""))
+            + (f" sampler_difficulty={cfg.sampler.difficulty}" if cfg.sampler.difficulty != "score" else "")
+            + (f" tilt_termination=gravity_angle,{cfg.env.termination.tilt_angle:g}"
+               if cfg.env.termination.tilt_test == "gravity_angle" else ""))
 
 
 def _progress(row: dict, done: int, cfg: TrackerConfig, start: int, steps_per_it: int, elapsed: float) -> str:

@@ -66,6 +66,10 @@ def build_parser(description: str | None = None) -> argparse.ArgumentParser:
                    help="what the adaptive sampler's bin difficulty measures: 'score' (the paper: 1 - mean "
                         "tracking score, at the start bin) or 'failure' (termination hazard where it happens; "
                         "heracles_jax.sampler); also with --continue, whose sampler statistics then start over")
+    p.add_argument("--tilt-termination", default=None, metavar="TEST[,RAD]",
+                   help="the tilt failure test of training: 'gravity_z' (BeyondMimic's |g_z - g_z,ref| > 0.8, the "
+                        "default; blind to lying on the wrong side) or 'gravity_angle[,RAD]' (the evaluator's angle "
+                        "between the body-frame gravity directions > RAD, default 1.2); also with --continue")
     p.add_argument("--checkpoint-every", type=int, default=None)
     p.add_argument("--out", default="runs/tracker")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR (its config.json)")
@@ -107,6 +111,8 @@ def parse(argv: list[str] | None = None, description: str | None = None) -> Args
         cfg = _with_joint_pos_reward(p, a, cfg)
     if a.solver is not None:
         cfg = _with_solver(p, a, cfg)
+    if a.tilt_termination is not None:
+        cfg = _with_tilt_termination(p, a, cfg)
     if a.sampler_difficulty is not None:
         if a.resume:
             p.error(f"--resume takes its config from {a.resume}/config.json; --sampler-difficulty cannot change "
@@ -179,6 +185,22 @@ def _with_solver(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: Tracker
     except ValueError as e:
         p.error(f"--solver: {e}")
     return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, solver=solver))
+
+
+def _with_tilt_termination(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
+    """`cfg` with --tilt-termination TEST[,RAD] in env.termination (envs.config.TerminationConfig.tilt_test)."""
+    if a.resume:
+        p.error(f"--resume takes its config from {a.resume}/config.json; --tilt-termination cannot change it "
+                "(use --continue)")
+    test, _, rad = a.tilt_termination.partition(",")
+    term = cfg.env.termination
+    try:
+        if rad and test != "gravity_angle":
+            raise ValueError("a threshold in rad goes with gravity_angle only")
+        term = dataclasses.replace(term, tilt_test=test, tilt_angle=float(rad) if rad else term.tilt_angle)
+    except ValueError as e:
+        p.error(f"--tilt-termination {a.tilt_termination!r}: {e}")
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, termination=term))
 
 
 def _with_generator_args(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
