@@ -20,9 +20,7 @@ Writes results.md and results.json.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import pathlib
 import sys
 
 import numpy as np
@@ -160,10 +158,9 @@ def main(argv: list[str] | None = None) -> None:
     a = p.parse_args(argv)
     with cli.bad_input():
         s = analyse(a.tracker, a.motions, a.seed)
-    out = pathlib.Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps(s, indent=1))
-    (out / "results.md").write_text(table(s) + "\n")
+    from eval import report
+
+    report.write_md_json(a.out, s, table(s))
     print(table(s))
 
 

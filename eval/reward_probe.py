@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import pathlib
 import sys
 
 import jax
@@ -111,13 +109,12 @@ def main(argv=None) -> None:
                 jax.random.PRNGKey(a.seed)))
             rows[name] = summarize(met, np.asarray(err), np.asarray(done), tracker.cfg.env.reward)
             print(f"{name}: score {rows[name]['score']:.3f} E_joint {rows[name]['E_joint']:.3f}", flush=True)
-    out = pathlib.Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
+    from eval import report
+
     text = table(rows)
     head = (f"Tracker `{tracker.path}`, motions {' '.join(a.motions)}, {a.envs} envs × {a.steps} steps, "
             f"seed {a.seed}, impl {a.impl}. Terms: share of their weight earned.\n\n")
-    (out / "results.md").write_text(head + text + "\n")
-    (out / "results.json").write_text(json.dumps(dict(vars(a), rows=rows), indent=1))
+    report.write_md_json(a.out, dict(vars(a), rows=rows), head + text)
     print(text)
 
 

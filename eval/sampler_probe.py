@@ -125,10 +125,9 @@ def main(argv: list[str] | None = None) -> None:
         c = collect(pathlib.Path(a.tracker), a.motions, a.envs, a.rollouts, a.seed)
     s = summarize(c["visits"], c["fails"], c["getup"], c["sampler"], c["sampler_cfg"])
     s.update(episode_ends=c["ends"], tracker=a.tracker, envs=a.envs, rollouts=a.rollouts, seed=a.seed)
-    out = pathlib.Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps(s, indent=1))
-    (out / "results.md").write_text(table(s) + "\n")
+    from eval import report
+
+    report.write_md_json(a.out, s, table(s))
     print(table(s))
 
 
