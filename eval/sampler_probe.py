@@ -45,8 +45,10 @@ def getup_bins(lib, meta) -> np.ndarray:
     return np.array(sorted(out), np.int64)
 
 
-def collect(run: pathlib.Path, motions: list[str] | None, num_envs: int, rollouts: int, seed: int = 0) -> dict:
-    """Per-bin env steps and terminations over `rollouts` training rollouts of the tracker in `run`."""
+def collect(run: pathlib.Path, motions: list[str] | None, num_envs: int, rollouts: int, seed: int = 0,
+            tilt_test: str | None = None) -> dict:
+    """Per-bin env steps and terminations over `rollouts` training rollouts of the tracker in `run`
+    (`tilt_test`: the env's tilt failure test, `TerminationConfig.tilt_test`, instead of the run's own)."""
     if not (run / "config.json").is_file() or not (run / f"{tracker.LEARNER}.json").is_file():
         raise ValueError(f"{run}: no config.json + {tracker.LEARNER}.json there "
                          f"(not a tracker run with a learner state)")
@@ -54,6 +56,9 @@ def collect(run: pathlib.Path, motions: list[str] | None, num_envs: int, rollout
     cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_envs=num_envs),
                               env=dataclasses.replace(cfg.env, impl="jax"), generator=GeneratorMixConfig(),
                               motions=tuple(motions) if motions else cfg.motions)
+    if tilt_test is not None:
+        term = dataclasses.replace(cfg.env.termination, tilt_test=tilt_test)
+        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, termination=term))
     order = tracker.recorded_clip_order(run)
     _, _, init_fn, _, _, _, phases = tracker.build(cfg, phases=True, clip_order=order)
     ts = tracker.load_learner(run, init_fn(jax.random.PRNGKey(seed)), checkpoint.config_to_dict(cfg))
@@ -117,14 +122,17 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--envs", type=int, default=64)
     p.add_argument("--rollouts", type=int, default=80, help="training rollouts of 24 steps each")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--tilt-termination", choices=["gravity_z", "gravity_angle"], default=None,
+                   help="the env's tilt failure test (default: the run's own; envs.config.TerminationConfig)")
     p.add_argument("--out", default="runs/sampler_probe")
     a = p.parse_args(argv)
     if a.envs < 1 or a.rollouts < 1:
         p.error("--envs and --rollouts must be >= 1")
     with cli.bad_input():
-        c = collect(pathlib.Path(a.tracker), a.motions, a.envs, a.rollouts, a.seed)
+        c = collect(pathlib.Path(a.tracker), a.motions, a.envs, a.rollouts, a.seed, a.tilt_termination)
     s = summarize(c["visits"], c["fails"], c["getup"], c["sampler"], c["sampler_cfg"])
-    s.update(episode_ends=c["ends"], tracker=a.tracker, envs=a.envs, rollouts=a.rollouts, seed=a.seed)
+    s.update(episode_ends=c["ends"], tracker=a.tracker, envs=a.envs, rollouts=a.rollouts, seed=a.seed,
+             tilt_termination=a.tilt_termination)
     from eval import report
 
     report.write_md_json(a.out, s, table(s))
