@@ -52,6 +52,7 @@ def cmd_build(a: argparse.Namespace) -> int:
         skip_bad=a.skip_bad,
         interp=a.interp,
         fk=a.fk,
+        mirror=tuple(a.mirror),
     )
     t0 = time.perf_counter()
     lib, meta, report = build_library(a.sources, cfg)
@@ -117,6 +118,9 @@ def main(argv: list[str] | None = None) -> int:
             s.add_argument("--out", required=True, help="output cache file (.npz)")
             s.add_argument("--interp", choices=("linear", "cubic"), default="linear")
             s.add_argument("--fk", choices=("mjx", "host"), default="mjx")
+            s.add_argument("--mirror", nargs="*", default=[], metavar="PATTERN",
+                           help="clip-name patterns (e.g. 'fallAndGetUp*') also added left-right mirrored, as "
+                                "NAME_mirror (heracles_jax.motion.mirror)")
         else:
             s.add_argument("--clips", action="store_true", help="also list every clip")
     a = p.parse_args(argv)

@@ -7,13 +7,14 @@ report lists every file skipped and why, and every warning (e.g. joints clipped 
 from __future__ import annotations
 
 import dataclasses
+import fnmatch
 import pathlib
 from collections.abc import Callable, Iterable
 
 import mujoco
 
 from heracles_jax import robot
-from heracles_jax.motion import formats, process
+from heracles_jax.motion import formats, mirror, process
 from heracles_jax.motion.library import Clip, LibraryMeta, MotionLibrary, library_from_clips
 from heracles_jax.motion.raw import category_from_name
 from heracles_jax.motion.validate import JointLimits, MotionFormatError, validate_motion
@@ -29,6 +30,9 @@ class BuildConfig:
     skip_bad: bool = False  # skip bad files (listed in the report) instead of stopping
     interp: process.Interp = "linear"  # positions and joints; root orientation always slerp
     fk: str = "mjx"  # "mjx" or "host"
+    # clip-name patterns (fnmatch, e.g. "fallAndGetUp*") whose clips also enter left-right mirrored, named
+    # NAME_mirror (`motion.mirror`): an augmentation for scarce motions
+    mirror: tuple[str, ...] = ()
 
     @property
     def bin_frames(self) -> int:
@@ -74,6 +78,9 @@ def load_clips(
         try:
             raws = formats.read_motion(path, cfg.source_fps)
             new = []
+            # mirrored copies are validated and resampled as clips of their own
+            raws = list(raws) + [mirror.mirror_motion(r) for r in raws
+                                 if any(fnmatch.fnmatchcase(r.name, pat) for pat in cfg.mirror)]
             for raw in raws:
                 raw, warns = validate_motion(raw, limits)
                 qpos = process.resample(raw, cfg.fps, cfg.interp)
