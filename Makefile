@@ -51,6 +51,12 @@ data: $(STAMP)
 	@test -d $(MOTIONS)/lafan1_g1 -a -d $(MOTIONS)/bones_seed_g1 || \
 	  { echo "make data: no lafan1_g1/ and bones_seed_g1/ in MOTIONS=$(MOTIONS)"; exit 1; }
 	$(PY) -m heracles_jax.motion build $(addprefix $(MOTIONS)/,$(addsuffix .csv,$(HELDOUT))) --out data_cache/test_real.npz
-	$(PY) -m heracles_jax.motion build $(filter-out $(addprefix $(MOTIONS)/,$(addsuffix .csv,$(HELDOUT))), \
-	  $(sort $(wildcard $(MOTIONS)/bones_seed_g1/*.csv)) $(sort $(wildcard $(MOTIONS)/lafan1_g1/*.csv))) \
-	  --out data_cache/train_real.npz
+	$(PY) -m heracles_jax.motion build $(TRAIN_FILES) --out data_cache/train_real.npz
+	@if [ -n "$(MIRROR)" ]; then $(PY) -m heracles_jax.motion build $(TRAIN_FILES) --mirror $(MIRROR) \
+	  --out data_cache/train_real_mirror.npz; fi
+
+# MIRROR='fallAndGetUp*' (clip-name patterns): also data_cache/train_real_mirror.npz, the training corpus plus
+# those clips mirrored left-right (continue the shipped learner on it with --grow-corpus)
+MIRROR ?=
+TRAIN_FILES = $(filter-out $(addprefix $(MOTIONS)/,$(addsuffix .csv,$(HELDOUT))), \
+  $(sort $(wildcard $(MOTIONS)/bones_seed_g1/*.csv)) $(sort $(wildcard $(MOTIONS)/lafan1_g1/*.csv)))

@@ -38,6 +38,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 DIFFICULTIES = ("score", "failure")
@@ -128,6 +129,20 @@ def restart(state: SamplerState, cfg: SamplerConfig) -> SamplerState:
     second warm-up): for a continued run whose d measures something else (another `difficulty`)."""
     return state.replace(difficulty=jnp.full_like(state.difficulty, cfg.init_difficulty),
                          counts=jnp.zeros_like(state.counts))
+
+
+def grow(state: SamplerState, bin_clip: jax.Array, cfg: SamplerConfig) -> SamplerState:
+    """`state` over a corpus that appends clips to its own (`bin_clip`: the grown corpus's clip of each bin,
+    whose first bins are `state`'s): the old bins keep their statistics, the new ones start fresh
+    (F = init_difficulty, counts 0), the update count is kept (no second warm-up)."""
+    bin_clip = jnp.asarray(bin_clip, jnp.int32)
+    b0, n = state.num_bins, int(bin_clip.shape[0])
+    if n < b0 or not np.array_equal(np.asarray(state.bin_clip), np.asarray(bin_clip[:b0])):
+        raise ValueError(f"the grown corpus's first {b0} bins must be the sampler's own (clip of each bin); "
+                         f"got {n} bins that differ")
+    fresh = init(n - b0, cfg, bin_clip[b0:])
+    return state.replace(difficulty=jnp.concatenate([state.difficulty, fresh.difficulty]),
+                         counts=jnp.concatenate([state.counts, fresh.counts]), bin_clip=bin_clip)
 
 
 def bin_statistics(

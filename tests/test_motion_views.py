@@ -110,3 +110,14 @@ def test_reorder_clips_keeps_each_clips_frames_bins_and_category(lib_meta):
     assert views.reorder_clips(lib, meta, meta.clip_names)[0] is lib  # already in order: the same library
     with pytest.raises(ValueError, match=r"corpus.npz: other clips than expected.*missing \['nope'\]"):
         views.reorder_clips(lib, meta, order[:-1] + ["nope"], where="corpus.npz")
+    # a grown corpus (--grow-corpus): the learner's clips first, in its order, then the added ones in the
+    # library's order, so the old bins stay the first bins; a missing clip is still refused
+    learned = [meta.clip_names[2], meta.clip_names[0]]
+    g, gm = views.reorder_clips(lib, meta, learned, allow_extra=True)
+    assert list(gm.clip_names) == learned + [n for n in meta.clip_names if n not in learned]
+    assert g.num_bins == lib.num_bins and int(np.sum(np.asarray(g.bin_clip) < 2)) == sum(
+        int(np.sum(np.asarray(lib.bin_clip) == meta.clip_id(n))) for n in learned)
+    with pytest.raises(ValueError, match="extra"):
+        views.reorder_clips(lib, meta, learned)
+    with pytest.raises(ValueError, match="missing"):
+        views.reorder_clips(lib, meta, learned + ["nope"], allow_extra=True)

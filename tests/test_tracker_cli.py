@@ -39,11 +39,12 @@ def test_unknown_config_key_is_an_error():
 
 
 def test_parse_flags(tmp_path):
-    cfg, out, resume, overwrite, time_limit, _ = tracker.parse(
+    cfg, out, resume, overwrite, time_limit, _, grow = tracker.parse(
         ["--preset", "smoke", "--envs", "32", "--steps", "1000", "--impl", "jax", "--out", str(tmp_path / "r"),
          "--time-limit", "90"]
     )
     assert cfg.ppo.num_envs == 32 and cfg.iterations == -(-1000 // (32 * 24)) and not resume and not overwrite
+    assert not grow
     assert time_limit == 90.0 and tracker.parse([])[4] is None
     with pytest.raises(SystemExit):
         tracker.parse(["--time-limit", "-1"])
@@ -52,20 +53,24 @@ def test_parse_flags(tmp_path):
         tracker.parse(["--resume", str(tmp_path / "missing")])
 
 
-def _toy_build(cfg, devices=None, clip_order=None):
+def _toy_build(cfg, devices=None, clip_order=None, grow=False, clips=("toy",), bins=(8,)):
     # train.tracker's loop on the toy env (the TrackingEnv iteration takes a minute to compile on this CPU);
-    # its one clip is "toy", and like the real build it refuses a learner state of other clips
+    # its clips are `clips` with `bins` sampler bins each, and like the real build it refuses a learner state
+    # of other clips, except (grow) one whose clips come first
     import types
 
-    if clip_order is not None and list(clip_order) != ["toy"]:
+    if clip_order is not None and (list(clip_order) != list(clips)[:len(clip_order)] if grow
+                                   else list(clip_order) != list(clips)):
         raise SystemExit(f"other clips than expected: {clip_order}")
 
     from train import ppo
     from train.toy_env import PointMassConfig, PointMassEnv, ToyActor, ToyCritic
 
-    env = PointMassEnv(PointMassConfig(num_envs=cfg.ppo.num_envs))
-    init_fn, iteration_fn = ppo.make_train_fns(env, ToyActor(), ToyCritic(), cfg.ppo, sampler_cfg=cfg.sampler)
-    return env, None, init_fn, iteration_fn, ToyActor(), types.SimpleNamespace(clip_names=("toy",))
+    env = PointMassEnv(PointMassConfig(num_envs=cfg.ppo.num_envs, num_bins=sum(bins)))
+    bin_clip = np.repeat(np.arange(len(bins)), bins)
+    init_fn, iteration_fn = ppo.make_train_fns(env, ToyActor(), ToyCritic(), cfg.ppo, sampler_cfg=cfg.sampler,
+                                               bin_clip=bin_clip)
+    return env, None, init_fn, iteration_fn, ToyActor(), types.SimpleNamespace(clip_names=tuple(clips))
 
 
 def test_time_limit_stops_with_a_resumable_checkpoint(tmp_path, monkeypatch):
@@ -111,9 +116,9 @@ def test_continue_from_learner_state_keeps_training_continuous(tmp_path, monkeyp
     seen = {}
     orig_load = tracker.load_learner
 
-    def spy(s, ts, conf):
-        seen["ts"] = jax.device_get(ppo.learner_state(orig_load(s, ts, conf)))
-        return orig_load(s, ts, conf)
+    def spy(s, ts, conf, **kw):
+        seen["ts"] = jax.device_get(ppo.learner_state(orig_load(s, ts, conf, **kw)))
+        return orig_load(s, ts, conf, **kw)
 
     monkeypatch.setattr(tracker, "load_learner", spy)
     ts = tracker.train(dataclasses.replace(b.cfg, log_every=1), b.out, quiet=True, continue_from=b.continue_from)
@@ -319,3 +324,44 @@ def test_progress_line_of_a_long_continued_run_uses_python_integers():
     line = tracker._progress(row, 1808, cfg, 1601, steps_per_it, 30.0)
     assert line.startswith(f"[{207 * steps_per_it}/{(100_000 - 1601) * steps_per_it}]"), line
     assert "score 0.450" in line
+
+
+def test_continue_grows_the_corpus_with_fresh_sampler_bins(tmp_path, monkeypatch):
+    # --grow-corpus: a learner state of one clip (8 bins) continues on a corpus that adds a clip (4 bins, e.g.
+    # mirrored): the learner and the old bins' statistics are the saved ones, the new bins start fresh, the
+    # update count goes on; the continued run records the grown clip list. Without the flag it is refused.
+    import functools
+
+    from heracles_jax import sampler as sampler_lib
+    from heracles_jax import tree_file
+    from train import ppo
+
+    monkeypatch.setattr(tracker, "build", _toy_build)
+    a = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "3", "--out", str(tmp_path / "src")])
+    src_ts = tracker.train(a.cfg, a.out, quiet=True)
+    saved = jax.device_get(ppo.learner_state(src_ts))
+    monkeypatch.setattr(tracker, "build", functools.partial(_toy_build, clips=("toy", "toy_mirror"), bins=(8, 4)))
+    argv = ["--continue", str(a.out), "--motions", "grown.npz", "--iterations", "3", "--out", str(tmp_path / "g")]
+    with pytest.raises(SystemExit, match="other clips"):
+        b = tracker.parse(argv[:-2] + ["--out", str(tmp_path / "refused")])
+        tracker.train(b.cfg, b.out, quiet=True, continue_from=b.continue_from)
+    with pytest.raises(SystemExit):
+        tracker.parse(["--grow-corpus", "--continue", str(a.out)])  # the grown corpus must be named
+    b = tracker.parse(argv + ["--grow-corpus"])
+    assert b.grow
+    ts = tracker.train(b.cfg, b.out, quiet=True, continue_from=b.continue_from, grow=b.grow)  # no new iteration
+    s0, s = saved["sampler"], jax.device_get(ts.sampler)
+    assert s.difficulty.shape == (12,) and int(s.iteration) == int(s0.iteration) == 3
+    np.testing.assert_array_equal(s.difficulty[:8], s0.difficulty)
+    np.testing.assert_array_equal(s.counts[:8], s0.counts)
+    np.testing.assert_array_equal(s.difficulty[8:], a.cfg.sampler.init_difficulty)
+    np.testing.assert_array_equal(s.counts[8:], 0)
+    np.testing.assert_array_equal(s.bin_clip, [0] * 8 + [1] * 4)
+    for x, y in zip(jax.tree.leaves(saved["actor_params"]), jax.tree.leaves(jax.device_get(ts.actor_params))):
+        np.testing.assert_array_equal(x, y)
+    b2 = dataclasses.replace(b.cfg, iterations=4)
+    ts2 = tracker.train(b2, tmp_path / "g2", quiet=True, continue_from=b.continue_from, grow=True)
+    assert int(ts2.iteration) == 4 and float(sampler_lib.probabilities(ts2.sampler, b2.sampler)[8:].sum()) > 0
+    assert tree_file.read_manifest(tmp_path / "g2", tracker.LEARNER)["extra"]["clip_names"] == ["toy", "toy_mirror"]
+    with pytest.raises(ValueError, match="first 8 bins"):  # the grown corpus must keep the old bins first
+        sampler_lib.grow(src_ts.sampler, np.ones(12, np.int32), b2.sampler)

@@ -38,17 +38,21 @@ CURVES = ("episode/return", "episode/length", "episode/score", "reward/mean_step
           "lr/factor", "sampler/entropy", "env/nonfinite", "env/mix/score_generator", "env/mix/score_library")
 
 
-def build(cfg: TrackerConfig, devices=None, phases: bool = False, clip_order: list[str] | None = None):
+def build(cfg: TrackerConfig, devices=None, phases: bool = False, clip_order: list[str] | None = None,
+          grow: bool = False):
     """(env, env_params, init_fn, iteration_fn, actor, meta) for a config; phases=True appends the
     phase-split functions of ppo.make_train_fns (for `make bench`). `clip_order` (a learner state's clips,
     see `recorded_clip_order`) puts the corpus's clips in that order, so the bin sampler's state keeps
-    meaning the same bins; a corpus of other clips is refused."""
+    meaning the same bins; a corpus of other clips is refused, except (`grow`) one that adds clips, which
+    follow the learner's."""
     lib, meta = load_motions(list(cfg.motions) if cfg.motions else None)
     if clip_order is not None:
         try:
-            lib, meta = motion.reorder_clips(lib, meta, clip_order, where=f"motions {list(cfg.motions)}")
+            lib, meta = motion.reorder_clips(lib, meta, clip_order, where=f"motions {list(cfg.motions)}",
+                                             allow_extra=grow)
         except ValueError as e:
-            raise SystemExit(f"{e}: the learner state was trained on other clips") from None
+            hint = "" if grow else " (--grow-corpus accepts a corpus that adds clips)"
+            raise SystemExit(f"{e}: the learner state was trained on other clips{hint}") from None
     env, params = make_env(cfg.env, cfg.ppo.num_envs, cfg.generator, lib)
     actor, critic = networks.make_tracker_networks(cfg.net)
     fns = ppo.make_train_fns(
@@ -113,11 +117,21 @@ def recorded_clip_order(src: pathlib.Path) -> list[str] | None:
     return None if names is None else list(names)
 
 
-def load_learner(src: pathlib.Path, ts: Any, conf: dict) -> Any:
-    """`ts` (fresh envs) with the learner state saved in `src`; refuses a learner of another config."""
+def load_learner(src: pathlib.Path, ts: Any, conf: dict, num_clips: int | None = None) -> Any:
+    """`ts` (fresh envs) with the learner state saved in `src`; refuses a learner of another config.
+    `num_clips`: the learner's clips are the first `num_clips` of a grown corpus (`build(grow=True)`): its
+    sampler covers their bins, and the bins of the added clips start fresh (`sampler.grow`)."""
+    full, scfg = ts.sampler, config_from_dict(conf).sampler
+    if num_clips is not None:
+        b0 = int(np.sum(np.asarray(full.bin_clip) < num_clips))
+        ts = ts.replace(sampler=sampler_lib.init(b0, scfg, full.bin_clip[:b0]))
     learner, _ = tree_file.load_tree(src, LEARNER, ppo.learner_state(ts), config=conf,
                                      ignore_config_keys=CONTINUE_IGNORED, comparable=_without_batch_and_impl)
-    return ppo.with_learner(ts, learner)
+    ts = ppo.with_learner(ts, learner)
+    if num_clips is not None and ts.sampler.num_bins < full.num_bins:
+        print(f"grown corpus: {full.num_bins - ts.sampler.num_bins} new bins start fresh in the sampler")
+        ts = ts.replace(sampler=sampler_lib.grow(ts.sampler, full.bin_clip, scfg))
+    return ts
 
 
 def _restart_sampler_if_d_changed(ts: Any, saved: dict, cfg: sampler_lib.SamplerConfig) -> Any:
@@ -134,7 +148,7 @@ def _restart_sampler_if_d_changed(ts: Any, saved: dict, cfg: sampler_lib.Sampler
 
 
 def _start_state(cfg: TrackerConfig, conf: dict, init_fn, ckpt_dir: pathlib.Path, resume: bool,
-                 continue_from: pathlib.Path | None) -> tuple[Any, int]:
+                 continue_from: pathlib.Path | None, grow: bool = False) -> tuple[Any, int]:
     """Fresh, exactly resumed (--resume: orbax, with env state) or continued (--continue: learner state,
     envs restarted by reference-state initialization) TrainState, and its iteration."""
     if continue_from is not None and not (continue_from / f"{LEARNER}.json").is_file():
@@ -143,7 +157,9 @@ def _start_state(cfg: TrackerConfig, conf: dict, init_fn, ckpt_dir: pathlib.Path
         manifest = tree_file.read_manifest(continue_from, LEARNER)
         it0 = int(manifest["extra"]["iteration"])
         # new envs drawn with a key of their own, so a continued run does not replay the first resets
-        ts = load_learner(continue_from, init_fn(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), it0)), conf)
+        grown = len(manifest["extra"]["clip_names"]) if grow and "clip_names" in manifest.get("extra", {}) else None
+        ts = load_learner(continue_from, init_fn(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), it0)), conf,
+                          num_clips=grown)
         print(f"continuing the learner state of {continue_from} at iteration {int(ts.iteration)} (fresh envs)")
         ts = _restart_sampler_if_d_changed(ts, manifest["config"].get("sampler", {}), cfg.sampler)
         return ts, int(ts.iteration)
@@ -189,7 +205,7 @@ def _prepare_out(out: pathlib.Path, resume: bool, overwrite: bool, continue_from
 
 def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bool = False,
           overwrite: bool = False, time_limit: float | None = None,
-          continue_from: pathlib.Path | None = None) -> Any:
+          continue_from: pathlib.Path | None = None, grow: bool = False) -> Any:
     """Run, resume (`resume`: exact, from out/ckpt) or continue (`continue_from`: a folder with a learner
     state, e.g. checkpoints/tracker) PPO into `out`. `time_limit` (s, counted from this call: building and
     compiling included) stops after the first iteration that ends past it, with a checkpoint, the learner
@@ -201,8 +217,8 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
     conf = checkpoint.config_to_dict(cfg)
     (out / "config.json").write_text(json.dumps(conf, indent=2))
     order = recorded_clip_order(continue_from) if continue_from is not None else None
-    env, params, init_fn, iteration_fn, actor, meta = build(cfg, clip_order=order)
-    ts, start = _start_state(cfg, conf, init_fn, ckpt_dir, resume, continue_from)
+    env, params, init_fn, iteration_fn, actor, meta = build(cfg, clip_order=order, grow=grow)
+    ts, start = _start_state(cfg, conf, init_fn, ckpt_dir, resume, continue_from, grow)
     log = runlog.CsvLog(out / "metrics.csv", resume=resume or continue_from is not None)
     # rows logged after the state we start from are dropped; wall time continues from the last kept row
     wall0 = log.truncate("iteration", start).get("wall_s", 0.0) if start else 0.0
@@ -284,7 +300,7 @@ def main(argv: list[str] | None = None) -> None:
     # a learner/checkpoint of another config, or damaged files: one line, not a traceback
     with cli.bad_input((tree_file.TreeFileError, checkpoint.CheckpointMismatchError)):
         train(a.cfg, a.out, resume=a.resume, overwrite=a.overwrite, time_limit=a.time_limit,
-              continue_from=a.continue_from)
+              continue_from=a.continue_from, grow=a.grow)
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ class Args(NamedTuple):
     overwrite: bool
     time_limit: float | None
     continue_from: pathlib.Path | None = None
+    grow: bool = False  # --grow-corpus: the continued corpus may add clips to the learner's
 
 
 def _config_of_run(p: argparse.ArgumentParser, flag: str, folder: pathlib.Path) -> TrackerConfig:
@@ -76,6 +77,9 @@ def build_parser(description: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--continue", dest="cont", default=None, metavar="DIR",
                    help="continue the learner state in DIR (e.g. checkpoints/tracker: params, optimizers, "
                         "normalizer, sampler, RNG, iteration; fresh envs) into --out, with DIR's config")
+    p.add_argument("--grow-corpus", action="store_true",
+                   help="with --continue and --motions: the corpus may add clips to the learner's (e.g. mirrored "
+                        "ones, `motion build --mirror`); they follow its clips, and their sampler bins start fresh")
     p.add_argument("--generator", default=None, metavar="DIR",
                    help="fine-tune with the generator in the loop: a generator run folder (or generator.msgpack) "
                         "whose plans feed the reference window of --generator-fraction of the envs (rewards "
@@ -99,6 +103,8 @@ def parse(argv: list[str] | None = None, description: str | None = None) -> Args
     a = p.parse_args(argv)
     if a.time_limit is not None and a.time_limit < 0:
         p.error(f"--time-limit must be >= 0 seconds, got {a.time_limit}")
+    if a.grow_corpus and not (a.cont and a.motions):
+        p.error("--grow-corpus goes with --continue DIR --motions ... (the grown corpus)")
     if a.resume and a.cont:
         p.error("--resume and --continue exclude each other (exact resume vs. learner state with fresh envs)")
     cfg, out = _base_config(p, a)
@@ -124,7 +130,7 @@ def parse(argv: list[str] | None = None, description: str | None = None) -> Args
         n = a.iterations if a.iterations is not None else -(-a.steps // (cfg.ppo.num_envs * cfg.ppo.rollout_len))
         cfg = dataclasses.replace(cfg, iterations=n)
     return Args(cfg, out, a.resume is not None, a.overwrite, a.time_limit,
-                pathlib.Path(a.cont) if a.cont else None)
+                pathlib.Path(a.cont) if a.cont else None, a.grow_corpus)
 
 
 def _base_config(p: argparse.ArgumentParser, a: argparse.Namespace) -> tuple[TrackerConfig, pathlib.Path]:

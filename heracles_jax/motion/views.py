@@ -96,14 +96,17 @@ def sub_library(
 
 
 def reorder_clips(
-    lib: MotionLibrary, meta: LibraryMeta, names: Sequence[str], where: str = "library"
+    lib: MotionLibrary, meta: LibraryMeta, names: Sequence[str], where: str = "library", allow_extra: bool = False
 ) -> tuple[MotionLibrary, LibraryMeta]:
     """The same clips in the order `names` (e.g. the order a learner state's bin sampler was trained in:
     a corpus rebuilt from the same files listed in another order). Frames are copied, never recomputed.
-    Raises ValueError naming `where` and the clips missing or extra when the two sets differ."""
+    Raises ValueError naming `where` and the clips missing or extra when the two sets differ; with
+    `allow_extra`, clips not in `names` follow them in the library's order (a grown corpus)."""
     names = list(names)
     have = list(meta.clip_names)
     missing, extra = sorted(set(names) - set(have)), sorted(set(have) - set(names))
+    if allow_extra and not missing and len(set(names)) == len(names):
+        names, extra = names + [n for n in have if n not in set(names)], []
     if missing or extra or len(names) != len(have):
         raise ValueError(f"{where}: other clips than expected ({len(have)} here, {len(names)} expected; "
                          f"missing {missing[:3]}{'...' if len(missing) > 3 else ''}, "
