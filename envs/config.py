@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from heracles_jax.rewards import RewardConfig
 
@@ -57,7 +58,7 @@ class TerminationConfig:
     def __post_init__(self):
         if self.tilt_test not in ("gravity_z", "gravity_angle"):
             raise ValueError(f"termination tilt_test must be 'gravity_z' or 'gravity_angle', got {self.tilt_test!r}")
-        if not 0.0 < self.tilt_angle <= 3.1416:
+        if not 0.0 < self.tilt_angle <= math.pi:
             raise ValueError(f"termination tilt_angle must be in (0, pi] rad, got {self.tilt_angle}")
 
 

@@ -25,11 +25,14 @@ import sys
 
 import numpy as np
 
+from envs.config import TerminationConfig
 from heracles_jax import cli, metrics
 from heracles_jax import rotations as rot
 
 PHASES = ("pre", "down", "rise", "up")
-DOWN_Z, UP_Z = 0.3, 0.6  # m: the reference pelvis on the ground / standing (eval.sets' fall_recovery view)
+# m: the reference pelvis on the ground (the fall_recovery view's `low`) / standing again (a little below the
+# view's 0.65 m rise threshold, so the last frames of a rise count as up)
+DOWN_Z, UP_Z = 0.3, 0.6
 
 
 def phase_labels(z_ref: np.ndarray) -> np.ndarray:
@@ -46,14 +49,16 @@ def phase_labels(z_ref: np.ndarray) -> np.ndarray:
     return np.where(down, "down", np.where(t <= last, "pre", np.where(t < rise_end, "rise", "up")))
 
 
-def tilt_tests(q: np.ndarray, q_ref: np.ndarray, gz_limit: float = 0.8, angle_limit: float = 1.2) -> dict:
+def tilt_tests(q: np.ndarray, q_ref: np.ndarray, term: TerminationConfig | None = None) -> dict:
     """Per frame: the evaluator's orientation failure (tilt error >= 1.2 rad) and whether each training tilt
-    test would end it: 'gravity_z' (|g_z - g_z,ref| > gz_limit) and 'gravity_angle' (tilt error > angle_limit)."""
+    test of `term` would end it: 'gravity_z' (|g_z - g_z,ref| > root_tilt) and 'gravity_angle' (tilt error >
+    tilt_angle; default: the training env's defaults)."""
+    term = TerminationConfig() if term is None else term
     ang = np.asarray(rot.tilt_angle_error(np.asarray(q), np.asarray(q_ref)))
     gz = np.abs(np.asarray(rot.projected_gravity(np.asarray(q)))[:, 2]
                 - np.asarray(rot.projected_gravity(np.asarray(q_ref)))[:, 2])
-    return {"ori_failed": ang >= metrics.ORIENTATION_LIMIT, "gravity_z": gz > gz_limit,
-            "gravity_angle": ang > angle_limit}
+    return {"ori_failed": ang >= metrics.ORIENTATION_LIMIT, "gravity_z": gz > term.root_tilt,
+            "gravity_angle": ang > term.tilt_angle}
 
 
 def segment_row(name: str, z_ref: np.ndarray, errors: np.ndarray, stopped: bool) -> dict:

@@ -121,16 +121,16 @@ def load_learner(src: pathlib.Path, ts: Any, conf: dict, num_clips: int | None =
     """`ts` (fresh envs) with the learner state saved in `src`; refuses a learner of another config.
     `num_clips`: the learner's clips are the first `num_clips` of a grown corpus (`build(grow=True)`): its
     sampler covers their bins, and the bins of the added clips start fresh (`sampler.grow`)."""
-    full, scfg = ts.sampler, config_from_dict(conf).sampler
-    if num_clips is not None:
+    full = ts.sampler
+    if num_clips is not None:  # a template of the learner's own bins, the first ones of the grown corpus
         b0 = int(np.sum(np.asarray(full.bin_clip) < num_clips))
-        ts = ts.replace(sampler=sampler_lib.init(b0, scfg, full.bin_clip[:b0]))
+        ts = ts.replace(sampler=sampler_lib.init(b0, config_from_dict(conf).sampler, full.bin_clip[:b0]))
     learner, _ = tree_file.load_tree(src, LEARNER, ppo.learner_state(ts), config=conf,
                                      ignore_config_keys=CONTINUE_IGNORED, comparable=_without_batch_and_impl)
     ts = ppo.with_learner(ts, learner)
-    if num_clips is not None and ts.sampler.num_bins < full.num_bins:
+    if ts.sampler.num_bins < full.num_bins:
         print(f"grown corpus: {full.num_bins - ts.sampler.num_bins} new bins start fresh in the sampler")
-        ts = ts.replace(sampler=sampler_lib.grow(ts.sampler, full.bin_clip, scfg))
+        ts = ts.replace(sampler=sampler_lib.grow(ts.sampler, full.bin_clip, config_from_dict(conf).sampler))
     return ts
 
 

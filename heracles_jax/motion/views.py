@@ -106,7 +106,8 @@ def reorder_clips(
     have = list(meta.clip_names)
     missing, extra = sorted(set(names) - set(have)), sorted(set(have) - set(names))
     if allow_extra and not missing and len(set(names)) == len(names):
-        names, extra = names + [n for n in have if n not in set(names)], []
+        known = set(names)
+        names, extra = names + [n for n in have if n not in known], []
     if missing or extra or len(names) != len(have):
         raise ValueError(f"{where}: other clips than expected ({len(have)} here, {len(names)} expected; "
                          f"missing {missing[:3]}{'...' if len(missing) > 3 else ''}, "
