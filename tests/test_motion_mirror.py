@@ -84,7 +84,8 @@ def test_build_adds_mirrored_copies_of_matching_clips(tmp_path):
         joints = lim.lower + (lim.upper - lim.lower) * rng.uniform(0.2, 0.8, size=(t, robot.NUM_JOINTS))
         quat_xyzw = np.tile([0.0, 0.0, np.sin(0.2), np.cos(0.2)], (t, 1))
         np.savetxt(tmp_path / f"{name}.csv", np.concatenate([pos, quat_xyzw, joints], 1), delimiter=",", fmt="%.9f")
-    clips, report = load_clips([tmp_path], BuildConfig(mirror=("fallAndGetUp*",)))
+    clips, report = load_clips([tmp_path], BuildConfig(mirror=("fallAndGetUp*", "nope*")))
+    assert [w for w in report.warnings if w.startswith("mirror pattern")] == ["mirror pattern 'nope*' matched no clip"]
     by = {c.name: c for c in clips}
     assert sorted(by) == ["fallAndGetUp9_subject9", "fallAndGetUp9_subject9_mirror", "walk9_subject9"]
     assert by["fallAndGetUp9_subject9_mirror"].category == by["fallAndGetUp9_subject9"].category

@@ -67,6 +67,7 @@ def load_clips(
     limits = JointLimits.from_model(m)
     report = BuildReport()
     clips: list[Clip] = []
+    mirrored: set[str] = set()  # the mirror patterns that matched a clip
     try:
         paths = formats.discover(sources)
     except MotionFormatError as e:
@@ -79,8 +80,9 @@ def load_clips(
             raws = formats.read_motion(path, cfg.source_fps)
             new = []
             # mirrored copies are validated and resampled as clips of their own
-            raws = list(raws) + [mirror.mirror_motion(r) for r in raws
-                                 if any(fnmatch.fnmatchcase(r.name, pat) for pat in cfg.mirror)]
+            hits = [r for r in raws if any(fnmatch.fnmatchcase(r.name, pat) for pat in cfg.mirror)]
+            mirrored.update(pat for pat in cfg.mirror for r in hits if fnmatch.fnmatchcase(r.name, pat))
+            raws = list(raws) + [mirror.mirror_motion(r) for r in hits]
             for raw in raws:
                 raw, warns = validate_motion(raw, limits)
                 qpos = process.resample(raw, cfg.fps, cfg.interp)
@@ -97,6 +99,7 @@ def load_clips(
         report.files.append(str(path))
         clips.extend(new)
     report.clips = len(clips)
+    report.warnings.extend(f"mirror pattern {pat!r} matched no clip" for pat in cfg.mirror if pat not in mirrored)
     if not clips:
         raise MotionFormatError(", ".join(str(s) for s in sources), "no usable motion clips found")
     return _unique_names(clips), report
