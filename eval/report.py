@@ -30,7 +30,6 @@ CSV_FIELDS = ("set", "push", "method", "clip", "category", "frames", "simulated"
               "height_err", "ori_err", "linvel_err", "stopped", "unstable", "pushes", "wall_s", "sim_s")
 
 
-
 def write_md_json(out: str | pathlib.Path, data: Any, md: str, indent: int = 1) -> dict[str, pathlib.Path]:
     """A probe's results.md (the markdown `md`) and results.json (`data`) in `out` (created); returns the paths."""
     out = pathlib.Path(out)
@@ -39,6 +38,7 @@ def write_md_json(out: str | pathlib.Path, data: Any, md: str, indent: int = 1) 
     paths["md"].write_text(md if md.endswith("\n") else md + "\n")
     paths["json"].write_text(json.dumps(data, indent=indent, default=float))
     return paths
+
 
 def group(results: Sequence[dict]) -> dict[tuple[str, float, str], list[dict]]:
     """{(set, push, method): clip results} in first-seen order."""

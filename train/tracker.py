@@ -122,15 +122,16 @@ def load_learner(src: pathlib.Path, ts: Any, conf: dict, num_clips: int | None =
     `num_clips`: the learner's clips are the first `num_clips` of a grown corpus (`build(grow=True)`): its
     sampler covers their bins, and the bins of the added clips start fresh (`sampler.grow`)."""
     full = ts.sampler
+    scfg = config_from_dict(conf).sampler if num_clips is not None else None
     if num_clips is not None:  # a template of the learner's own bins, the first ones of the grown corpus
         b0 = int(np.sum(np.asarray(full.bin_clip) < num_clips))
-        ts = ts.replace(sampler=sampler_lib.init(b0, config_from_dict(conf).sampler, full.bin_clip[:b0]))
+        ts = ts.replace(sampler=sampler_lib.init(b0, scfg, full.bin_clip[:b0]))
     learner, _ = tree_file.load_tree(src, LEARNER, ppo.learner_state(ts), config=conf,
                                      ignore_config_keys=CONTINUE_IGNORED, comparable=_without_batch_and_impl)
     ts = ppo.with_learner(ts, learner)
     if ts.sampler.num_bins < full.num_bins:
         print(f"grown corpus: {full.num_bins - ts.sampler.num_bins} new bins start fresh in the sampler")
-        ts = ts.replace(sampler=sampler_lib.grow(ts.sampler, full.bin_clip, config_from_dict(conf).sampler))
+        ts = ts.replace(sampler=sampler_lib.grow(ts.sampler, full.bin_clip, scfg))
     return ts
 
 
@@ -148,18 +149,18 @@ def _restart_sampler_if_d_changed(ts: Any, saved: dict, cfg: sampler_lib.Sampler
 
 
 def _start_state(cfg: TrackerConfig, conf: dict, init_fn, ckpt_dir: pathlib.Path, resume: bool,
-                 continue_from: pathlib.Path | None, grow: bool = False) -> tuple[Any, int]:
+                 continue_from: pathlib.Path | None, num_clips: int | None = None) -> tuple[Any, int]:
     """Fresh, exactly resumed (--resume: orbax, with env state) or continued (--continue: learner state,
-    envs restarted by reference-state initialization) TrainState, and its iteration."""
+    envs restarted by reference-state initialization) TrainState, and its iteration. `num_clips`: continued
+    on a grown corpus whose first `num_clips` clips are the learner's (`load_learner`)."""
     if continue_from is not None and not (continue_from / f"{LEARNER}.json").is_file():
         return warm_start_from_policy(cfg, init_fn, continue_from)
     if continue_from is not None:
         manifest = tree_file.read_manifest(continue_from, LEARNER)
         it0 = int(manifest["extra"]["iteration"])
         # new envs drawn with a key of their own, so a continued run does not replay the first resets
-        grown = len(manifest["extra"]["clip_names"]) if grow and "clip_names" in manifest.get("extra", {}) else None
         ts = load_learner(continue_from, init_fn(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), it0)), conf,
-                          num_clips=grown)
+                          num_clips=num_clips)
         print(f"continuing the learner state of {continue_from} at iteration {int(ts.iteration)} (fresh envs)")
         ts = _restart_sampler_if_d_changed(ts, manifest["config"].get("sampler", {}), cfg.sampler)
         return ts, int(ts.iteration)
@@ -218,7 +219,9 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
     (out / "config.json").write_text(json.dumps(conf, indent=2))
     order = recorded_clip_order(continue_from) if continue_from is not None else None
     env, params, init_fn, iteration_fn, actor, meta = build(cfg, clip_order=order, grow=grow)
-    ts, start = _start_state(cfg, conf, init_fn, ckpt_dir, resume, continue_from, grow)
+    # grown: the learner's clips are the first ones of the corpus (build put them there)
+    ts, start = _start_state(cfg, conf, init_fn, ckpt_dir, resume, continue_from,
+                             len(order) if grow and order is not None else None)
     log = runlog.CsvLog(out / "metrics.csv", resume=resume or continue_from is not None)
     # rows logged after the state we start from are dropped; wall time continues from the last kept row
     wall0 = log.truncate("iteration", start).get("wall_s", 0.0) if start else 0.0

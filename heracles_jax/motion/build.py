@@ -80,9 +80,9 @@ def load_clips(
             raws = formats.read_motion(path, cfg.source_fps)
             new = []
             # mirrored copies are validated and resampled as clips of their own
-            hits = [r for r in raws if any(fnmatch.fnmatchcase(r.name, pat) for pat in cfg.mirror)]
-            mirrored.update(pat for pat in cfg.mirror for r in hits if fnmatch.fnmatchcase(r.name, pat))
-            raws = list(raws) + [mirror.mirror_motion(r) for r in hits]
+            matches = [{pat for pat in cfg.mirror if fnmatch.fnmatchcase(r.name, pat)} for r in raws]
+            mirrored.update(*matches)
+            raws = list(raws) + [mirror.mirror_motion(r) for r, pats in zip(raws, matches) if pats]
             for raw in raws:
                 raw, warns = validate_motion(raw, limits)
                 qpos = process.resample(raw, cfg.fps, cfg.interp)
