@@ -9,8 +9,13 @@ many pushes stand behind each point.
 Per (method, push size): CR over every pooled rollout (frame-weighted, as `heracles_jax.metrics.aggregate`),
 the rollouts and pushes behind it, and the spread of the per-file CRs (min–max; a single file gives none).
 The unpushed column is the same in every file (the seed only draws push directions): it is pooled once per
-file like the others, which leaves its CR unchanged. Writes push_curve.md, push_curve.json and
-push_curve.png.
+file like the others, which leaves its CR unchanged.
+
+Each method's difference from a baseline (`--baseline`, default iFSQ when present, else the first method) at
+each push size comes with a paired bootstrap over windows (`--bootstrap` resamples, 0 turns it off): every
+rollout of a window (all files, all direction draws) stays together, and one resample of the windows serves
+both methods, so the interval reflects which windows the corpus happens to hold, not only the push draws.
+Writes push_curve.md, push_curve.json and push_curve.png.
 """
 
 from __future__ import annotations
@@ -20,6 +25,8 @@ import json
 import pathlib
 import sys
 from collections.abc import Sequence
+
+import numpy as np
 
 from eval import report
 from heracles_jax import cli, metrics
@@ -51,6 +58,52 @@ def curve(clips: Sequence[dict]) -> list[dict]:
     return rows
 
 
+def _window_sums(clips: Sequence[dict]) -> dict[tuple, np.ndarray]:
+    """(method, push) -> {window: [completed frames, frames]} summed over files and direction draws."""
+    out: dict[tuple, dict[str, list[float]]] = {}
+    for c in clips:
+        w = out.setdefault((c["method"], c["push"]), {}).setdefault(c["clip"], [0.0, 0.0])
+        w[0] += c["cr"] * c["frames"]
+        w[1] += c["frames"]
+    return out
+
+
+def paired_delta(clips: Sequence[dict], baseline: str, samples: int = 2000, seed: int = 0) -> list[dict]:
+    """Per (method other than `baseline`, push): CR(method) - CR(baseline) over the windows both ran, frame-
+    weighted as metrics.aggregate, with the 2.5 / 97.5 percentiles of `samples` paired window resamples."""
+    sums, rows = _window_sums(clips), []
+    rng = np.random.default_rng(seed)
+    for (m, p), per in sums.items():
+        base = sums.get((baseline, p))
+        if m == baseline or base is None:
+            continue
+        wins = sorted(set(per) & set(base))
+        a, b = np.array([per[w] for w in wins]), np.array([base[w] for w in wins])  # (W, 2)
+        ratio = lambda x, i=slice(None): x[i, 0].sum(-1) / x[i, 1].sum(-1)  # noqa: E731
+        lo = hi = float("nan")
+        if samples:
+            idx = rng.integers(0, len(wins), (samples, len(wins)))
+            lo, hi = np.percentile(ratio(a, idx) - ratio(b, idx), [2.5, 97.5])
+        rows.append(dict(method=m, baseline=baseline, push=p, windows=len(wins),
+                         delta=float(ratio(a) - ratio(b)), lo=float(lo), hi=float(hi)))
+    return rows
+
+
+def delta_table(rows: Sequence[dict]) -> str:
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    sizes = sorted({r["push"] for r in rows})
+    at = {(r["method"], r["push"]): r for r in rows}
+
+    def cell(r):
+        ci = f" [{100 * r['lo']:+.1f}, {100 * r['hi']:+.1f}]" if np.isfinite(r["lo"]) else ""
+        return f"{100 * r['delta']:+.1f}{ci}"
+
+    lines = ["| Method | " + " | ".join(f"{p:g} m/s" for p in sizes) + " |", "|" + "---|" * (len(sizes) + 1)]
+    lines += [f"| {m} | " + " | ".join(cell(at[(m, p)]) if (m, p) in at else "–" for p in sizes) + " |"
+              for m in methods]
+    return "\n".join(lines)
+
+
 def table(rows: Sequence[dict]) -> str:
     methods = list(dict.fromkeys(r["method"] for r in rows))
     sizes = sorted({r["push"] for r in rows})
@@ -78,18 +131,32 @@ def main(argv: Sequence[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("results", nargs="+", help="results.json files of eval.sim2sim / eval.mjx_eval")
     p.add_argument("--set", default="full", help="the pushed set (default full)")
+    p.add_argument("--baseline", default=None, help="the method the others are compared with (default iFSQ if "
+                   "present, else the first)")
+    p.add_argument("--bootstrap", type=int, default=2000, help="paired window resamples for the CIs (0: none)")
+    p.add_argument("--seed", type=int, default=0, help="the bootstrap's seed")
     p.add_argument("--out", default="runs/push_curve")
     a = p.parse_args(argv)
+    if a.bootstrap < 0:
+        p.error(f"--bootstrap must be >= 0, got {a.bootstrap}")
     with cli.bad_input((ValueError, OSError, KeyError, json.JSONDecodeError)):
         clips = [c for path in a.results for c in load_clips(path, a.set)]
     rows = curve(clips)
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    baseline = a.baseline or ("iFSQ" if "iFSQ" in methods else methods[0])
+    if baseline not in methods:
+        p.error(f"--baseline {baseline!r} is not among the methods {methods}")
+    deltas = paired_delta(clips, baseline, a.bootstrap, a.seed)
     out = pathlib.Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     text = (f"CR (%) vs push size, {a.set} set, pooled over {len(a.results)} file(s) (per-file range in "
             f"parentheses).\n\n" + table(rows) + "\n")
+    if deltas:
+        ci = f", 95 % paired bootstrap CI over windows ({a.bootstrap} resamples)" if a.bootstrap else ""
+        text += f"\nCR difference from {baseline} (points){ci}:\n\n" + delta_table(deltas) + "\n"
     (out / "push_curve.md").write_text(text)
-    report.write_json(out / "push_curve.json", {"results": list(a.results), "set": a.set, "rows": rows})
-    methods = list(dict.fromkeys(r["method"] for r in rows))
+    report.write_json(out / "push_curve.json", {"results": list(a.results), "set": a.set, "rows": rows,
+                                                "baseline": baseline, "bootstrap": a.bootstrap, "deltas": deltas})
     report.robustness_plot(rows, a.set, methods, out / "push_curve.png")
     print(text)
 

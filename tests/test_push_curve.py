@@ -50,3 +50,34 @@ def test_bad_input(tmp_path):
         push_curve.cli.run(push_curve.main, [str(a), "--set", "discretized"])
     with pytest.raises(SystemExit, match="error:"):
         push_curve.cli.run(push_curve.main, [str(tmp_path / "missing.json")])
+
+
+def test_paired_delta_resamples_whole_windows(tmp_path):
+    """Δ CR against the baseline over the windows both ran, every rollout of a window (both files) kept
+    together: with windows x (2 × 100 frames) and y (2 × 300), where B completes half of y, each resample holds
+    k copies of y, so Δ is 0, -0.375 or -0.5 (k = 0, 1, 2) and the 95 % interval spans exactly [-0.5, 0]."""
+    a = [_clip("A", 1.0, 1.0, 100, 1, "x"), _clip("A", 1.0, 1.0, 300, 1, "y"), _clip("A", 1.0, 1.0, 50, 1, "z")]
+    b = [_clip("B", 1.0, 1.0, 100, 1, "x"), _clip("B", 1.0, 0.5, 300, 1, "y")]
+    clips = [dict(c, source=f) for f in ("f0", "f1") for c in a + b]  # two direction draws per window
+    (row,) = push_curve.paired_delta(clips, "A", samples=4000, seed=1)
+    assert (row["method"], row["baseline"], row["windows"]) == ("B", "A", 2)  # z: only A ran it
+    assert row["delta"] == pytest.approx(-0.375)
+    assert (row["lo"], row["hi"]) == (pytest.approx(-0.5), pytest.approx(0.0))
+    same = push_curve.paired_delta([dict(c, method="C") for c in clips if c["method"] == "A"] + clips, "A", 500)
+    c_row = next(r for r in same if r["method"] == "C")
+    assert c_row["delta"] == c_row["lo"] == c_row["hi"] == 0.0
+    (none,) = push_curve.paired_delta(clips, "A", samples=0)
+    assert none["delta"] == pytest.approx(-0.375) and np.isnan(none["lo"])
+    assert "| B | -37.5 [-50.0, +0.0] |" in push_curve.delta_table([row])
+
+
+def test_main_writes_deltas_and_refuses_a_bad_baseline(tmp_path):
+    f = _write(tmp_path / "a.json", [_clip("iFSQ", 1.0, 1.0, 100, 5, "x"), _clip("Heracles", 1.0, 0.5, 100, 5, "x")])
+    push_curve.main([str(f), "--out", str(tmp_path / "out"), "--bootstrap", "100"])
+    saved = json.loads((tmp_path / "out" / "push_curve.json").read_text())
+    assert saved["baseline"] == "iFSQ" and saved["deltas"][0]["delta"] == pytest.approx(-0.5)
+    assert "CR difference from iFSQ" in (tmp_path / "out" / "push_curve.md").read_text()
+    with pytest.raises(SystemExit):
+        push_curve.main([str(f), "--baseline", "nope", "--out", str(tmp_path / "o2")])
+    with pytest.raises(SystemExit):
+        push_curve.main([str(f), "--bootstrap", "-1", "--out", str(tmp_path / "o3")])
