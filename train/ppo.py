@@ -316,14 +316,18 @@ def _phase_fns(p: Parts, specs: TrainState, shard: Callable, env_params: Any) ->
     step_j = jax.jit(shard(lambda c, mb: minibatch_step(p, c, mb), (P(), P(AXIS)), (P(), P())))
 
     def sgd_cost(ts: TrainState) -> dict[str, float]:
-        """XLA's cost analysis of one compiled SGD step (forward + backward of actor and critic on one
-        minibatch, both Adam updates), on one device; nothing runs (shapes only)."""
+        """XLA's cost analysis of one SGD step (forward + backward of actor and critic on one minibatch, both
+        Adam updates), on one device; nothing runs (shapes only). FLOPs from the program before the backend's
+        passes, the same on every backend: XLA:GPU's count of the compiled program misses the GEMMs it hands to
+        cuBLAS (jax-ml/jax#22249; 3.7 of the 9.5 MFLOP per sample of the gpu preset on an H200), XLA:CPU's
+        equals this one. Bytes from the compiled program (after fusion)."""
         data = jax.eval_shape(adv_j, *jax.eval_shape(roll_j, ts, env_params))
         mb = jax.tree.map(lambda x: jax.ShapeDtypeStruct((p.mb_size * p.n_dev,) + x.shape[1:], x.dtype), data)
         carry = (ts.actor_params, ts.critic_params, ts.actor_opt_state, ts.critic_opt_state, ts.lr_factor)
-        cost = step_j.lower(carry, mb).compile().cost_analysis()
-        cost = cost[0] if isinstance(cost, (list, tuple)) else cost
-        return {"flops": float(cost["flops"]), "bytes_accessed": float(cost.get("bytes accessed", 0.0)),
+        lowered = step_j.lower(carry, mb)
+        first = lambda c: c[0] if isinstance(c, (list, tuple)) else c  # noqa: E731
+        cost, compiled = first(lowered.cost_analysis()), first(lowered.compile().cost_analysis())
+        return {"flops": float(cost["flops"]), "bytes_accessed": float(compiled.get("bytes accessed", 0.0)),
                 "samples": p.mb_size, "steps_per_iteration": p.cfg.num_epochs * p.cfg.num_minibatches}
 
     return {"rollout": lambda ts: roll_j(ts, env_params), "update": update_j, "advantages": adv_j,
