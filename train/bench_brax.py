@@ -166,22 +166,28 @@ def run_brax(cfg: tracker.TrackerConfig, updates: int, epochs: int, num_eval_env
     epoch_points: list[tuple[int, float]] = []
     t0 = time.perf_counter()
 
+    total = updates * per_update
+
     def progress(step: int, m: dict) -> None:  # before training and after each epoch: brax's evaluator
         if "training/walltime" in m:  # training time only (evaluations excluded)
             epoch_points.append((int(step), float(m["training/walltime"])))
+        elapsed = time.perf_counter() - t0  # a line per evaluation, so a run cut short shows how far it got
+        print("brax PPO " + runlog.progress_line(int(step), total, int(step) / max(elapsed, 1e-9), elapsed,
+                                                 f"return {float(m['eval/episode_reward']):.2f}"), flush=True)
         rows.append(dict(trainer="brax", env_steps=int(step), episode_return=float(m["eval/episode_reward"]),
                          episode_length=float(m["eval/avg_episode_length"]),
                          episode_score=float(m["eval/episode_score_per_step"]),
                          wall_s=float(m.get("training/walltime", 0.0))))
 
+    print(f"brax PPO: {updates} updates of {per_update:,} env steps, {epochs} evaluations; compiling", flush=True)
     brax_ppo.train(
-        environment=benv, num_timesteps=updates * per_update, wrap_env_fn=wrap_for_training, seed=cfg.seed,
+        environment=benv, num_timesteps=total, wrap_env_fn=wrap_for_training, seed=cfg.seed,
         num_evals=epochs + 1, num_eval_envs=num_eval_envs, progress_fn=progress,
         network_factory=network_factory(cfg.net, cfg.ppo),
         **brax_ppo_kwargs(cfg.ppo, cfg.ppo.num_envs, cfg.env.max_episode_steps),
     )
     rate, compile_s = steady_rate([s for s, _ in epoch_points], [w for _, w in epoch_points])
-    summary = dict(what="brax_ppo", env_steps=updates * per_update, env_steps_per_s=rate, compile_s=compile_s,
+    summary = dict(what="brax_ppo", env_steps=total, env_steps_per_s=rate, compile_s=compile_s,
                    train_s=epoch_points[-1][1], total_s=time.perf_counter() - t0,
                    policy_hidden=list(cfg.net.mlp_actor_hidden), value_hidden=list(cfg.net.critic_hidden),
                    final_episode_return=rows[-1]["episode_return"] if rows else None)
