@@ -5,7 +5,9 @@
 
 appends the method's full-set and fall-and-recovery CR, E_joint and the pushed CRs of a `eval.sim2sim`
 results.json, with the tracker's env steps (from its learner.json, else --env-steps), to the CSV (a row of
-the same env steps is replaced) and redraws `<csv>.png`.
+the same env steps is replaced) and redraws `<csv>.png`. The full-set and fall-and-recovery CRs come with a
+95 % interval from resampling the set's windows (`eval.bootstrap`; blank for a results.json without clips):
+the plot's error bars, which say how large an increment the held-out set can tell from noise.
 """
 
 from __future__ import annotations
@@ -17,10 +19,12 @@ import pathlib
 import sys
 from collections.abc import Sequence
 
+from eval import bootstrap
 from heracles_jax import cli
 
 FIELDS = ("env_steps", "iteration", "method", "full_cr", "fall_recovery_cr", "discretized_cr", "full_joint_err",
-          "push_0.5_cr", "push_1_cr", "push_1.5_cr", "corpus", "note")
+          "push_0.5_cr", "push_1_cr", "push_1.5_cr", "corpus", "note",
+          "full_cr_lo", "full_cr_hi", "fall_recovery_cr_lo", "fall_recovery_cr_hi")
 
 
 def row_of(results: dict, method: str) -> dict[str, object]:
@@ -34,10 +38,23 @@ def row_of(results: dict, method: str) -> dict[str, object]:
         return round(100.0 * a["cr"], 2) if a else float("nan")
 
     full = agg.get(("full", 0.0))
-    return {"method": method, "full_cr": cr("full"), "fall_recovery_cr": cr("fall_recovery"),
+    return {**_intervals(results, method), "method": method, "full_cr": cr("full"),
+            "fall_recovery_cr": cr("fall_recovery"),
             "discretized_cr": cr("discretized"), "full_joint_err": round(full["joint_err"], 4) if full else "",
             "push_0.5_cr": cr("full", 0.5), "push_1_cr": cr("full", 1.0), "push_1.5_cr": cr("full", 1.5),
             "corpus": results["meta"].get("corpus", "")}
+
+
+def _intervals(results: dict, method: str, samples: int = 10000) -> dict[str, object]:
+    """95 % window-bootstrap bounds (in %) of the unpushed full-set and fall-and-recovery CR."""
+    out: dict[str, object] = {}
+    for set_name in ("full", "fall_recovery"):
+        clips = [c for c in results.get("clips", ()) if c["method"] == method and c["set"] == set_name
+                 and float(c["push"]) == 0.0]
+        if clips:
+            ci = bootstrap.cr_interval(bootstrap.window_sums(clips)[(method, clips[0]["push"])], samples=samples)
+            out[f"{set_name}_cr_lo"], out[f"{set_name}_cr_hi"] = round(100 * ci["lo"], 2), round(100 * ci["hi"], 2)
+    return out
 
 
 def append(csv_path: pathlib.Path, row: dict[str, object]) -> list[dict[str, str]]:
@@ -62,7 +79,13 @@ def plot(rows: Sequence[dict[str, str]], png: pathlib.Path) -> None:
     fig, ax = plt.subplots(figsize=(6, 3.6))
     for key, label in (("full_cr", "full set"), ("fall_recovery_cr", "fall-and-recovery"),
                        ("discretized_cr", "discretized"), ("push_1_cr", "full set, push 1 m/s")):
-        ax.plot(x, [float(r[key]) for r in rows], "o-", label=label)
+        (line,) = ax.plot(x, [float(r[key]) for r in rows], "o-", label=label)
+        bars = [(xi, float(r[key]), float(r[key + "_lo"]), float(r[key + "_hi"])) for xi, r in zip(x, rows)
+                if r.get(key + "_lo")]
+        if bars:  # the 95 % window-bootstrap interval, where the results had clips
+            xs, ys, lo, hi = map(list, zip(*bars))
+            ax.errorbar(xs, ys, yerr=[[y - v for y, v in zip(ys, lo)], [v - y for y, v in zip(ys, hi)]],
+                        fmt="none", ecolor=line.get_color(), capsize=3, alpha=0.7)
     ax.set_xlabel("env steps (M)")
     ax.set_ylabel("held-out CR (%)")
     ax.set_ylim(0, 100)

@@ -28,7 +28,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from eval import report
+from eval import bootstrap, report
 from heracles_jax import cli, metrics
 
 
@@ -58,34 +58,19 @@ def curve(clips: Sequence[dict]) -> list[dict]:
     return rows
 
 
-def _window_sums(clips: Sequence[dict]) -> dict[tuple, np.ndarray]:
-    """(method, push) -> {window: [completed frames, frames]} summed over files and direction draws."""
-    out: dict[tuple, dict[str, list[float]]] = {}
-    for c in clips:
-        w = out.setdefault((c["method"], c["push"]), {}).setdefault(c["clip"], [0.0, 0.0])
-        w[0] += c["cr"] * c["frames"]
-        w[1] += c["frames"]
-    return out
-
-
-def paired_delta(clips: Sequence[dict], baseline: str, samples: int = 2000, seed: int = 0) -> list[dict]:
+def paired_delta(clips: Sequence[dict], baseline: str, samples: int = 10000, seed: int = 0) -> list[dict]:
     """Per (method other than `baseline`, push): CR(method) - CR(baseline) over the windows both ran, frame-
-    weighted as metrics.aggregate, with the 2.5 / 97.5 percentiles of `samples` paired window resamples."""
-    sums, rows = _window_sums(clips), []
+    weighted as metrics.aggregate, with the 2.5 / 97.5 percentiles of `samples` paired window resamples
+    (`eval.bootstrap`; one generator for all rows, so a row's interval depends on the rows before it)."""
+    sums, rows = bootstrap.window_sums(clips), []
     rng = np.random.default_rng(seed)
     for (m, p), per in sums.items():
         base = sums.get((baseline, p))
         if m == baseline or base is None:
             continue
-        wins = sorted(set(per) & set(base))
-        a, b = np.array([per[w] for w in wins]), np.array([base[w] for w in wins])  # (W, 2)
-        ratio = lambda x, i=slice(None): x[i, 0].sum(-1) / x[i, 1].sum(-1)  # noqa: E731
-        lo = hi = float("nan")
-        if samples:
-            idx = rng.integers(0, len(wins), (samples, len(wins)))
-            lo, hi = np.percentile(ratio(a, idx) - ratio(b, idx), [2.5, 97.5])
-        rows.append(dict(method=m, baseline=baseline, push=p, windows=len(wins),
-                         delta=float(ratio(a) - ratio(b)), lo=float(lo), hi=float(hi)))
+        ci = bootstrap.cr_interval(per, base, samples, int(rng.integers(2**31)))
+        rows.append(dict(method=m, baseline=baseline, push=p, windows=ci["windows"], delta=ci["value"],
+                         lo=ci["lo"], hi=ci["hi"]))
     return rows
 
 
@@ -133,7 +118,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--set", default="full", help="the pushed set (default full)")
     p.add_argument("--baseline", default=None, help="the method the others are compared with (default iFSQ if "
                    "present, else the first)")
-    p.add_argument("--bootstrap", type=int, default=2000, help="paired window resamples for the CIs (0: none)")
+    p.add_argument("--bootstrap", type=int, default=10000, help="paired window resamples for the CIs (0: none)")
     p.add_argument("--seed", type=int, default=0, help="the bootstrap's seed")
     p.add_argument("--out", default="runs/push_curve")
     a = p.parse_args(argv)

@@ -30,3 +30,26 @@ def test_rows_append_replace_sort_and_plot(tmp_path):
     assert out.with_suffix(".png").stat().st_size > 1000
     with pytest.raises(SystemExit, match="method 'MLP' not in the results"):
         campaign.main(["--results", str(res), "--method", "MLP", "--env-steps", "1", "--csv", str(out)])
+
+
+def test_rows_carry_window_bootstrap_intervals(tmp_path):
+    """With clips in the results, the unpushed full-set CR gets its 95 % window-resampling interval: window x
+    completed (100 frames), window y failed in both its draws (2 × 100 frames, kept together), so a resample
+    is {x, x}, {x, y} or {y, y}: CR 100, 33 or 0 % (p = 1/4, 1/2, 1/4) and the bounds are exactly 0 and 100;
+    pushed rollouts and other methods are left out; a set without clips leaves its bounds blank; the plot
+    draws the bars."""
+    res = _results(0.5, 0.4)
+    clip = {"method": "iFSQ", "set": "full", "push": 0.0, "frames": 100}
+    res["clips"] = [dict(clip, clip="x", cr=1.0), dict(clip, clip="y", cr=0.0), dict(clip, clip="y", cr=0.0),
+                    dict(clip, clip="x", cr=0.0, push=1.0), dict(clip, clip="z", cr=1.0, method="Other")]
+    row = campaign.row_of(res, "iFSQ")
+    assert (row["full_cr_lo"], row["full_cr_hi"]) == (0.0, 100.0)
+    assert "fall_recovery_cr_lo" not in row
+    path, out = tmp_path / "results.json", tmp_path / "campaign.csv"
+    path.write_text(json.dumps(res))
+    campaign.main(["--results", str(path), "--method", "iFSQ", "--env-steps", "7", "--csv", str(out)])
+    (saved,) = campaign.csv.DictReader(out.open())
+    assert (saved["full_cr_lo"], saved["full_cr_hi"], saved["fall_recovery_cr_lo"]) == ("0.0", "100.0", "")
+    assert out.with_suffix(".png").stat().st_size > 1000
+    with pytest.raises(ValueError, match="no window"):
+        campaign.bootstrap.cr_interval({})
