@@ -21,6 +21,7 @@ Writes push_curve.md, push_curve.json and push_curve.png.
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import pathlib
 import sys
@@ -31,14 +32,18 @@ import numpy as np
 from eval import bootstrap, report
 from heracles_jax import cli, metrics
 
+CLIP_KEYS = ("method", "set", "push", "clip", "repeat", "cr", "frames", "pushes", "simulated", "stopped", "source",
+             "joint_err", "height_err", "ori_err", "linvel_err")  # what metrics.aggregate and the tables read
+
 
 def load_clips(path: str | pathlib.Path, set_name: str) -> list[dict]:
-    """The clip results of `set_name` in one results.json (sim2sim's or mjx_eval's), tagged with the file."""
+    """The clip results of `set_name` in one results.json (sim2sim's or mjx_eval's), tagged with the file; or
+    in a pool saved by --save-clips (`.json.gz`), whose clips keep the files they came from."""
     p = pathlib.Path(path)
-    data = json.loads(p.read_text())
+    data = json.loads(gzip.decompress(p.read_bytes()) if p.suffix == ".gz" else p.read_text())
     if "clips" not in data:
         raise ValueError(f"{p}: not an evaluation results.json (no 'clips')")
-    clips = [dict(c, source=str(p)) for c in data["clips"] if c.get("set") == set_name]
+    clips = [dict(c, source=c.get("source", str(p))) for c in data["clips"] if c.get("set") == set_name]
     if not clips:
         raise ValueError(f"{p}: no rollouts of the {set_name!r} set")
     return clips
@@ -121,7 +126,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--bootstrap", type=int, default=10000, help="paired window resamples for the CIs (0: none)")
     p.add_argument("--seed", type=int, default=0, help="the bootstrap's seed")
     p.add_argument("--out", default="runs/push_curve")
+    p.add_argument("--save-clips", default=None, metavar="FILE.json.gz",
+                   help="also save the pooled rollouts (the fields this tool reads) to a gzip JSON it can read back")
     a = p.parse_args(argv)
+    if a.save_clips and not a.save_clips.endswith(".json.gz"):
+        p.error(f"--save-clips {a.save_clips!r}: the file name must end in .json.gz")
     if a.bootstrap < 0:
         p.error(f"--bootstrap must be >= 0, got {a.bootstrap}")
     with cli.bad_input((ValueError, OSError, KeyError, json.JSONDecodeError)):
@@ -134,7 +143,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     deltas = paired_delta(clips, baseline, a.bootstrap, a.seed)
     out = pathlib.Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    text = (f"CR (%) vs push size, {a.set} set, pooled over {len(a.results)} file(s) (per-file range in "
+    sources = list(dict.fromkeys(c["source"] for c in clips))
+    text = (f"CR (%) vs push size, {a.set} set, pooled over {len(sources)} file(s) (per-file range in "
             f"parentheses).\n\n" + table(rows) + "\n")
     if deltas:
         ci = f", 95 % paired bootstrap CI over windows ({a.bootstrap} resamples)" if a.bootstrap else ""
@@ -143,6 +153,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     report.write_json(out / "push_curve.json", {"results": list(a.results), "set": a.set, "rows": rows,
                                                 "baseline": baseline, "bootstrap": a.bootstrap, "deltas": deltas})
     report.robustness_plot(rows, a.set, methods, out / "push_curve.png")
+    if a.save_clips:
+        short = lambda v: float(f"{v:.6g}") if isinstance(v, float) else v  # noqa: E731  (6 digits: half the size)
+        pool = {"meta": {"set": a.set, "sources": sources},
+                "clips": [{k: short(c[k]) for k in CLIP_KEYS if k in c} for c in clips]}
+        pathlib.Path(a.save_clips).parent.mkdir(parents=True, exist_ok=True)
+        pathlib.Path(a.save_clips).write_bytes(gzip.compress(json.dumps(pool, separators=(",", ":")).encode(), 9))
     print(text)
 
 

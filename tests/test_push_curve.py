@@ -81,3 +81,19 @@ def test_main_writes_deltas_and_refuses_a_bad_baseline(tmp_path):
         push_curve.main([str(f), "--baseline", "nope", "--out", str(tmp_path / "o2")])
     with pytest.raises(SystemExit):
         push_curve.main([str(f), "--bootstrap", "-1", "--out", str(tmp_path / "o3")])
+
+
+def test_saved_pool_reads_back_to_the_same_curve(tmp_path):
+    """--save-clips keeps the pooled rollouts (with the files they came from) in a .json.gz that push_curve
+    reads back to the same rows, per-file ranges and intervals; another suffix is refused."""
+    a = _write(tmp_path / "a.json", [_clip("iFSQ", 1.0, 1.0, 100, 5, "x"), _clip("H", 1.0, 0.5, 100, 5, "x"),
+                                     _clip("iFSQ", 1.0, 0.2, 300, 5, "y"), _clip("H", 1.0, 0.9, 300, 5, "y")])
+    b = _write(tmp_path / "b.json", [_clip("iFSQ", 1.0, 0.0, 100, 2, "x"), _clip("H", 1.0, 1.0, 100, 2, "x")])
+    pool = tmp_path / "pool.json.gz"
+    push_curve.main([str(a), str(b), "--out", str(tmp_path / "o1"), "--bootstrap", "300", "--save-clips", str(pool)])
+    push_curve.main([str(pool), "--out", str(tmp_path / "o2"), "--bootstrap", "300"])
+    one, two = (json.loads((tmp_path / o / "push_curve.json").read_text()) for o in ("o1", "o2"))
+    assert one["rows"] == two["rows"] and one["deltas"] == two["deltas"] and two["rows"][0]["files"] == 2
+    assert "pooled over 2 file(s)" in (tmp_path / "o2" / "push_curve.md").read_text()
+    with pytest.raises(SystemExit):
+        push_curve.main([str(a), "--save-clips", str(tmp_path / "pool.json"), "--out", str(tmp_path / "o3")])
