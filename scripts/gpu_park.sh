@@ -1,17 +1,19 @@
 #!/usr/bin/env bash
 # Park tracked files outside the checkout so that one device call's upload stays under 64 MiB (README
 # "Running on a GPU machine"), and put them back before committing. Run from the project root.
-#   scripts/gpu_park.sh selfcontained   the learner state, the 253 M policy, checkpoints/tab6_cpu's weights and
-#                                       the wheels a GPU call does not need (pyopengl, glfw, flask): 11.7 MB
-#                                       tracked, so that .whl/ (35 MB) and both data caches (17 MB) can travel
-#   scripts/gpu_park.sh campaign        the 253 M policy and checkpoints/tab6_cpu's weights (the learner state of
+#   scripts/gpu_park.sh selfcontained   the learner state, the 253 M policy, checkpoints/tab6_cpu's weights,
+#                                       docs/results and the wheels a GPU call does not need (pyopengl, glfw,
+#                                       flask): 11.9 MB tracked, so that .whl/ (35 MB) and both data caches
+#                                       (17 MB) can travel (64.4 of the 67.1 MB)
+#   scripts/gpu_park.sh campaign        the 253 M policy, checkpoints/tab6_cpu's weights, docs/results (the learner state of
 #                                       checkpoints/tracker stays): 32 MB tracked, for a call that carries nothing
 #   scripts/gpu_park.sh restore         everything back (git status is then clean again)
 # trimesh (mujoco-mjx imports it), tensorboardX and the brax wheels stay in .whl/: a call without them fails.
 set -euo pipefail
 P=${PARK_DIR:-/tmp/heracles-park}
 big="checkpoints/tracker_ifsq_253M/policy.msgpack checkpoints/tab6_cpu/generator/generator.msgpack
-  checkpoints/tab6_cpu/generator_nokin/generator.msgpack checkpoints/tab6_cpu/generator_nonoise/generator.msgpack"
+  checkpoints/tab6_cpu/generator_nokin/generator.msgpack checkpoints/tab6_cpu/generator_nonoise/generator.msgpack
+  $(ls docs/results/*.json.gz 2>/dev/null || true)"
 learner="checkpoints/tracker/learner.000.msgpack checkpoints/tracker/learner.001.msgpack"
 park() { for f in "$@"; do [ -f "$f" ] || continue; mkdir -p "$P/$(dirname "$f")"; mv "$f" "$P/$f"; done; }
 case "${1:-}" in
