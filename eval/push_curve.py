@@ -15,7 +15,9 @@ Each method's difference from a baseline (`--baseline`, default iFSQ when presen
 each push size comes with a paired bootstrap over windows (`--bootstrap` resamples, 0 turns it off): every
 rollout of a window (all files, all direction draws) stays together, and one resample of the windows serves
 both methods, so the interval reflects which windows the corpus happens to hold, not only the push draws.
-Writes push_curve.md, push_curve.json and push_curve.png.
+Writes push_curve.md, push_curve.json and push_curve.png; `--save-clips POOL.json.gz` also keeps the pooled
+rollouts (the fields read here, floats to 6 digits) in a file small enough to commit, which this tool reads
+back to the same tables.
 """
 
 from __future__ import annotations
