@@ -24,13 +24,18 @@ from heracles_jax import cli
 
 FIELDS = ("env_steps", "iteration", "method", "full_cr", "fall_recovery_cr", "discretized_cr", "full_joint_err",
           "push_0.5_cr", "push_1_cr", "push_1.5_cr", "corpus", "note",
-          "full_cr_lo", "full_cr_hi", "fall_recovery_cr_lo", "fall_recovery_cr_hi")
+          "full_cr_lo", "full_cr_hi", "fall_recovery_cr_lo", "fall_recovery_cr_hi",
+          "previous", "full_cr_delta", "full_cr_delta_lo", "full_cr_delta_hi",
+          "fall_recovery_cr_delta", "fall_recovery_cr_delta_lo", "fall_recovery_cr_delta_hi")
+SETS = ("full", "fall_recovery")  # the sets whose CR gets intervals
 
 
-def row_of(results: dict, method: str) -> dict[str, object]:
-    """The campaign row of `method` in an eval.sim2sim results.json (CRs in %)."""
-    if method not in results["methods"]:
-        raise ValueError(f"method {method!r} not in the results (have {results['methods']})")
+def row_of(results: dict, method: str, previous: str | None = None) -> dict[str, object]:
+    """The campaign row of `method` in an eval.sim2sim results.json (CRs in %); with `previous` (the last
+    increment's tracker, evaluated in the same results) also the paired difference from it and its interval."""
+    for m in (method, previous):
+        if m is not None and m not in results["methods"]:
+            raise ValueError(f"method {m!r} not in the results (have {results['methods']})")
     agg = {(a["set"], float(a["push"])): a for a in results["aggregates"] if a["method"] == method}
 
     def cr(set_name: str, push: float = 0.0) -> float:
@@ -38,22 +43,31 @@ def row_of(results: dict, method: str) -> dict[str, object]:
         return round(100.0 * a["cr"], 2) if a else float("nan")
 
     full = agg.get(("full", 0.0))
-    return {**_intervals(results, method), "method": method, "full_cr": cr("full"),
+    return {**_intervals(results, method, previous), "method": method, "full_cr": cr("full"),
             "fall_recovery_cr": cr("fall_recovery"),
             "discretized_cr": cr("discretized"), "full_joint_err": round(full["joint_err"], 4) if full else "",
             "push_0.5_cr": cr("full", 0.5), "push_1_cr": cr("full", 1.0), "push_1.5_cr": cr("full", 1.5),
             "corpus": results["meta"].get("corpus", "")}
 
 
-def _intervals(results: dict, method: str, samples: int = 10000) -> dict[str, object]:
-    """95 % window-bootstrap bounds (in %) of the unpushed full-set and fall-and-recovery CR."""
-    out: dict[str, object] = {}
-    for set_name in ("full", "fall_recovery"):
-        clips = [c for c in results.get("clips", ()) if c["method"] == method and c["set"] == set_name
-                 and float(c["push"]) == 0.0]
-        if clips:
-            ci = bootstrap.cr_interval(bootstrap.window_sums(clips)[(method, clips[0]["push"])], samples=samples)
-            out[f"{set_name}_cr_lo"], out[f"{set_name}_cr_hi"] = round(100 * ci["lo"], 2), round(100 * ci["hi"], 2)
+def _intervals(results: dict, method: str, previous: str | None = None, samples: int = 10000) -> dict[str, object]:
+    """95 % window-bootstrap bounds (in %) of the unpushed full-set and fall-and-recovery CR and, with
+    `previous`, of the paired difference from that method (blank where the results hold no clips)."""
+    sums = {name: bootstrap.window_sums([c for c in results.get("clips", ()) if c["set"] == name
+                                         and float(c["push"]) == 0.0]) for name in SETS}
+    out: dict[str, object] = {"previous": previous or ""}
+    pct = lambda v: round(100 * v, 2)  # noqa: E731
+    for set_name, by in sums.items():
+        mine = next((v for (m, _), v in by.items() if m == method), None)
+        if mine is None:
+            continue
+        ci = bootstrap.cr_interval(mine, samples=samples)
+        out[f"{set_name}_cr_lo"], out[f"{set_name}_cr_hi"] = pct(ci["lo"]), pct(ci["hi"])
+        base = next((v for (m, _), v in by.items() if m == previous), None)
+        if base is not None:
+            d = bootstrap.cr_interval(mine, base, samples=samples)
+            key = f"{set_name}_cr_delta"
+            out[key], out[key + "_lo"], out[key + "_hi"] = pct(d["value"]), pct(d["lo"]), pct(d["hi"])
     return out
 
 
@@ -105,6 +119,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--env-steps", type=int, default=None)
     p.add_argument("--iteration", type=int, default=None)
     p.add_argument("--note", default="")
+    p.add_argument("--previous", default=None, help="the previous increment's row in the same results.json: "
+                   "adds the paired CR difference from it with its 95 %% interval")
     p.add_argument("--csv", default="checkpoints/tracker/campaign.csv")
     a = p.parse_args(argv)
     steps, it = a.env_steps, a.iteration
@@ -114,7 +130,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if steps is None:
         p.error("give --tracker (with a learner.json) or --env-steps")
     with cli.bad_input((ValueError, KeyError, OSError)):
-        row = dict(row_of(json.loads(pathlib.Path(a.results).read_text()), a.method), env_steps=steps,
+        row = dict(row_of(json.loads(pathlib.Path(a.results).read_text()), a.method, a.previous), env_steps=steps,
                    iteration=it if it is not None else "", note=a.note)
     csv_path = pathlib.Path(a.csv)
     rows = append(csv_path, row)

@@ -68,14 +68,13 @@ def curve(clips: Sequence[dict]) -> list[dict]:
 def paired_delta(clips: Sequence[dict], baseline: str, samples: int = 10000, seed: int = 0) -> list[dict]:
     """Per (method other than `baseline`, push): CR(method) - CR(baseline) over the windows both ran, frame-
     weighted as metrics.aggregate, with the 2.5 / 97.5 percentiles of `samples` paired window resamples
-    (`eval.bootstrap`; one generator for all rows, so a row's interval depends on the rows before it)."""
+    (`eval.bootstrap`, each row with the same `seed`: the numbers `eval.campaign` gives the same pair)."""
     sums, rows = bootstrap.window_sums(clips), []
-    rng = np.random.default_rng(seed)
     for (m, p), per in sums.items():
         base = sums.get((baseline, p))
         if m == baseline or base is None:
             continue
-        ci = bootstrap.cr_interval(per, base, samples, int(rng.integers(2**31)))
+        ci = bootstrap.cr_interval(per, base, samples, seed)
         rows.append(dict(method=m, baseline=baseline, push=p, windows=ci["windows"], delta=ci["value"],
                          lo=ci["lo"], hi=ci["hi"]))
     return rows

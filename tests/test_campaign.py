@@ -53,3 +53,21 @@ def test_rows_carry_window_bootstrap_intervals(tmp_path):
     assert out.with_suffix(".png").stat().st_size > 1000
     with pytest.raises(ValueError, match="no window"):
         campaign.bootstrap.cr_interval({})
+
+
+def test_previous_gives_the_paired_increment(tmp_path):
+    """--previous: the paired difference from the last increment's tracker in the same results. Window x:
+    both complete it; window y (two draws): the new tracker fails both, the old one completes half of each.
+    CR 33.3 vs 66.7 % -> -33.33 points; resamples {x,x}, {x,y}, {y,y} give 0, -33.3, -50: bounds -50 and 0."""
+    res = _results(0.5, 0.4)
+    res["methods"].append("Old")
+    clip = {"set": "full", "push": 0.0, "frames": 100}
+    res["clips"] = [dict(clip, method=m, clip=w, cr=v) for m, w, v in
+                    (("iFSQ", "x", 1.0), ("iFSQ", "y", 0.0), ("iFSQ", "y", 0.0),
+                     ("Old", "x", 1.0), ("Old", "y", 0.5), ("Old", "y", 0.5))]
+    row = campaign.row_of(res, "iFSQ", previous="Old")
+    assert row["previous"] == "Old" and row["full_cr_delta"] == pytest.approx(-33.33)
+    assert (row["full_cr_delta_lo"], row["full_cr_delta_hi"]) == (-50.0, 0.0)
+    assert "fall_recovery_cr_delta" not in row and campaign.row_of(res, "iFSQ")["previous"] == ""
+    with pytest.raises(ValueError, match="method 'Gone' not in the results"):
+        campaign.row_of(res, "iFSQ", previous="Gone")
