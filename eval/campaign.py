@@ -58,12 +58,11 @@ def _intervals(results: dict, method: str, previous: str | None = None, samples:
     out: dict[str, object] = {"previous": previous or ""}
     pct = lambda v: round(100 * v, 2)  # noqa: E731
     for set_name, by in sums.items():
-        mine = next((v for (m, _), v in by.items() if m == method), None)
+        mine, base = by.get((method, 0.0)), by.get((previous, 0.0))
         if mine is None:
             continue
         ci = bootstrap.cr_interval(mine, samples=samples)
         out[f"{set_name}_cr_lo"], out[f"{set_name}_cr_hi"] = pct(ci["lo"]), pct(ci["hi"])
-        base = next((v for (m, _), v in by.items() if m == previous), None)
         if base is not None:
             d = bootstrap.cr_interval(mine, base, samples=samples)
             key = f"{set_name}_cr_delta"

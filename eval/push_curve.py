@@ -42,7 +42,10 @@ def load_clips(path: str | pathlib.Path, set_name: str) -> list[dict]:
     """The clip results of `set_name` in one results.json (sim2sim's or mjx_eval's), tagged with the file; or
     in a pool saved by --save-clips (`.json.gz`), whose clips keep the files they came from."""
     p = pathlib.Path(path)
-    data = json.loads(gzip.decompress(p.read_bytes()) if p.suffix == ".gz" else p.read_text())
+    try:
+        data = json.loads(gzip.decompress(p.read_bytes()) if p.suffix == ".gz" else p.read_text())
+    except (OSError, EOFError, ValueError) as e:  # missing, not gzip, truncated, not JSON
+        raise ValueError(f"{p}: cannot read it as a results file ({e})") from None
     if "clips" not in data:
         raise ValueError(f"{p}: not an evaluation results.json (no 'clips')")
     clips = [dict(c, source=c.get("source", str(p))) for c in data["clips"] if c.get("set") == set_name]

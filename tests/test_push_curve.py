@@ -48,8 +48,11 @@ def test_bad_input(tmp_path):
     a = _write(tmp_path / "a.json", [_clip("iFSQ", 1.0, 1.0, 100, 5, "x")])
     with pytest.raises(SystemExit, match="no rollouts of the 'discretized' set"):
         push_curve.cli.run(push_curve.main, [str(a), "--set", "discretized"])
-    with pytest.raises(SystemExit, match="error:"):
+    with pytest.raises(SystemExit, match="error:.*missing.json"):
         push_curve.cli.run(push_curve.main, [str(tmp_path / "missing.json")])
+    (tmp_path / "bad.json.gz").write_bytes(b"junk")  # a --save-clips pool that is not gzip
+    with pytest.raises(SystemExit, match="error:.*bad.json.gz: cannot read it"):
+        push_curve.cli.run(push_curve.main, [str(tmp_path / "bad.json.gz")])
 
 
 def test_paired_delta_resamples_whole_windows(tmp_path):
