@@ -64,3 +64,19 @@ def test_budget_and_rate():
     assert bench_brax.budget(1, 100) == (2, 2)
     rate, compile_s = bench_brax.steady_rate([100, 200, 300], [50.0, 51.0, 52.0])
     assert rate == 100.0 and compile_s == 49.0
+
+
+def test_curve_kept_across_calls_and_replot(tmp_path):
+    """A trainer run in a later call keeps the other trainer's rows; --replot plots them; a foreign csv is one error."""
+    rows = [dict(trainer="brax", env_steps=s, episode_return=-90.0 + s / 1e5, episode_length=20.0,
+                 episode_score=0.1, wall_s=s / 1e5) for s in (0, 3_145_728)]
+    bench_brax.write_curves(tmp_path, rows)
+    (tmp_path / "curve.png").unlink()
+    back = bench_brax.read_curve(tmp_path)
+    assert [r["env_steps"] for r in back] == [0, 3_145_728] and back[1]["episode_return"] == rows[1]["episode_return"]
+    bench_brax.main(["--out", str(tmp_path), "--replot"])
+    assert (tmp_path / "curve.png").stat().st_size > 1000
+    (tmp_path / "curve.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(bench_brax.cli.BadInputError, match="curve.csv: not a curve"):
+        bench_brax.read_curve(tmp_path)
+    assert bench_brax.read_curve(tmp_path / "absent") == []

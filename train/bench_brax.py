@@ -2,13 +2,17 @@
 
     python -m train.bench_brax --envs 16 --steps 2000 --impl jax --out runs/bench_brax        # CPU smoke
     python -m train.bench_brax --envs 16384 --steps 100000000 --impl warp \
-        --motions data_cache/train_real.npz --out runs/bench_brax --ours                     # the GPU line
+        --motions data_cache/train_real.npz --out runs/bench_brax --trainers brax ours        # the GPU line
+    python -m train.bench_brax --out runs/bench_brax --replot                                 # curve.png again
 
 Trains our env through the brax adapter (envs/brax_env.py) with `brax.training.agents.ppo.train`, and with
-`--ours` our PPO (`train.tracker`) at the same env-step budget. Writes to --out: bench_brax.jsonl (one line
-per trainer: env steps/s with the first iteration's compile excluded, compile_s, train_s), curve.csv
-(trainer, env_steps, episode_return, episode_length, episode_score = mean tracking score s_t, wall_s =
-training time: the first update's compile in, setup and evaluations out), curve.png, and ours/ (our run).
+`--trainers ... ours` our PPO (`train.tracker`) at the same env-step budget. Each trainer may run in a call
+of its own into the same --out (a GPU call's limit may not hold both compiles): curve.csv keeps the rows of
+the trainers not run now, and is written after every brax evaluation, so a run cut short leaves its curve.
+Writes to --out: bench_brax.jsonl (one line per trainer: env steps/s with the first iteration's compile
+excluded, compile_s, train_s), curve.csv (trainer, env_steps, episode_return, episode_length,
+episode_score = mean tracking score s_t, wall_s = training time: the first update's compile in, setup
+and evaluations out), curve.png, and ours/ (our run).
 
 Matched to ours (the TrackerConfig preset: smoke on the CPU, gpu otherwise): envs, env config, 24-step
 rollouts, epochs, 4 minibatches, γ, λ, clip (policy and value), entropy, grad-norm clip, advantage
@@ -50,6 +54,7 @@ from heracles_jax.motion import load_motions
 from train import tracker
 from train.ppo_math import PPOConfig
 
+CURVE_KEYS = ("trainer", "env_steps", "episode_return", "episode_length", "episode_score", "wall_s")
 MAX_EPOCHS = 10  # brax "epochs" (progress_fn calls): the first holds the compile
 
 
@@ -151,10 +156,11 @@ def steady_rate(steps: Sequence[float], wall: Sequence[float]) -> tuple[float, f
     return rate, wall[0] - steps[0] / rate
 
 
-def run_brax(cfg: tracker.TrackerConfig, updates: int, epochs: int, num_eval_envs: int) -> tuple[dict, list[dict]]:
+def run_brax(cfg: tracker.TrackerConfig, updates: int, epochs: int, num_eval_envs: int,
+             on_rows: Callable[[list[dict]], None] = lambda rows: None) -> tuple[dict, list[dict]]:
     """Train with brax PPO: (summary, curve rows). The curve is brax's default report, its evaluator: one
     episode (up to the episode cap) of num_eval_envs envs with the stochastic policy before training and
-    after each epoch; brax times it apart from training."""
+    after each epoch; brax times it apart from training. on_rows(rows so far) after each evaluation."""
     from brax.training.agents.ppo import train as brax_ppo
 
     install_device_put_replicated_shim()
@@ -178,6 +184,7 @@ def run_brax(cfg: tracker.TrackerConfig, updates: int, epochs: int, num_eval_env
                          episode_length=float(m["eval/avg_episode_length"]),
                          episode_score=float(m["eval/episode_score_per_step"]),
                          wall_s=float(m.get("training/walltime", 0.0))))
+        on_rows(rows)
 
     print(f"brax PPO: {updates} updates of {per_update:,} env steps, {epochs} evaluations; compiling", flush=True)
     brax_ppo.train(
@@ -213,9 +220,8 @@ def run_ours(cfg: tracker.TrackerConfig, updates: int, out: pathlib.Path) -> tup
 
 def write_curves(out: pathlib.Path, rows: list[dict]) -> None:
     """curve.csv and curve.png (episode return against env steps and against wall time, one line per trainer)."""
-    keys = ("trainer", "env_steps", "episode_return", "episode_length", "episode_score", "wall_s")
     with (out / "curve.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
+        w = csv.DictWriter(f, fieldnames=CURVE_KEYS)
         w.writeheader()
         w.writerows(rows)
     import matplotlib
@@ -245,6 +251,19 @@ def bench_config(a: argparse.Namespace, device: str) -> tracker.TrackerConfig:
         ppo=dataclasses.replace(cfg.ppo, num_envs=a.envs), env=dataclasses.replace(cfg.env, impl=a.impl))
 
 
+def read_curve(out: pathlib.Path) -> list[dict]:
+    """The rows of out/curve.csv (none if it is absent), numbers parsed."""
+    path = out / "curve.csv"
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    try:
+        return [dict(r, env_steps=int(r["env_steps"]), **{k: float(r[k]) for k in CURVE_KEYS[2:]}) for r in rows]
+    except (KeyError, ValueError) as e:
+        raise cli.BadInputError(f"{path}: not a curve of train.bench_brax ({e})") from e
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", type=int, default=16)
@@ -254,28 +273,36 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--preset", choices=["smoke", "gpu", "paper"], default=None, help="default smoke on CPU, else gpu")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-envs", type=int, default=128, help="envs of brax's evaluator (its curve)")
-    p.add_argument("--ours", action="store_true", help="also train our PPO at the same budget")
+    p.add_argument("--trainers", nargs="+", choices=["brax", "ours"], default=["brax"],
+                   help="which to train, in this order (default brax); the others' rows in --out stay")
+    p.add_argument("--replot", action="store_true", help="only write curve.png again from --out's curve.csv")
     p.add_argument("--out", default="runs/bench_brax")
     a = p.parse_args(argv)
+    out = pathlib.Path(a.out)
+    if a.replot:
+        rows = read_curve(out)
+        if not rows:
+            raise cli.BadInputError(f"{out / 'curve.csv'}: no curve to plot")
+        write_curves(out, rows)
+        return
     device = jax.devices()[0].device_kind
     cfg = bench_config(a, device)
-    out = pathlib.Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     updates, epochs = budget(a.steps, a.envs * cfg.ppo.rollout_len)
     common = dict(impl=a.impl, envs=a.envs, preset=cfg.preset, device=device, rollout_len=cfg.ppo.rollout_len,
                   epochs=cfg.ppo.num_epochs, minibatches=cfg.ppo.num_minibatches, updates=updates)
-    runs = [("brax", lambda: run_brax(cfg, updates, epochs, min(a.envs, a.eval_envs)))]
-    if a.ours:
-        runs.append(("ours", lambda: run_ours(cfg, updates, out / "ours")))
-    rows: list[dict] = []
+    kept = [r for r in read_curve(out) if r["trainer"] not in a.trainers]
+    runs = {"brax": lambda: run_brax(cfg, updates, epochs, min(a.envs, a.eval_envs),
+                                     on_rows=lambda rows: write_curves(out, kept + rows)),
+            "ours": lambda: run_ours(cfg, updates, out / "ours")}
     with (out / "bench_brax.jsonl").open("a") as log:
-        for _, fn in runs:
-            summary, curve = fn()
-            rows += curve
+        for name in a.trainers:
+            summary, curve = runs[name]()
+            kept += curve
             line = json.dumps({**summary, **common})
             print(line, flush=True)
             log.write(line + "\n")
-            write_curves(out, rows)
+            write_curves(out, kept)
 
 
 if __name__ == "__main__":
