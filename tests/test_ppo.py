@@ -486,3 +486,14 @@ def test_critic_lr_can_be_decoupled_from_the_kl_factor():
     assert float(m["lr/critic"]) == pytest.approx(cfg.critic_lr)
     assert float(ts.critic_opt_state.hyperparams["learning_rate"]) == pytest.approx(cfg.critic_lr)
     assert float(ts.actor_opt_state.hyperparams["learning_rate"]) == pytest.approx(float(m["lr/actor"]))
+
+
+def test_bench_profiles_the_update_phase(phase_fns, tmp_path):
+    # make bench --profile: the update phase traced and its kernels summed (train/profile_summary.py)
+    from train import bench
+
+    init_fn, _, phases = phase_fns
+    s = bench._profile_update(phases, init_fn(jax.random.PRNGKey(1)), tmp_path, calls=2)
+    assert s["kernels_per_call"] > 10 and 0 < s["busy_s"] and s["span_s"] > 0
+    assert sum(r["share"] for r in s["categories"]) == pytest.approx(1.0)
+    assert json.loads((tmp_path / "profile_summary.json").read_text())["calls"] == 2

@@ -15,6 +15,9 @@ fused iteration that training runs is timed on its own (`iteration_s`); env_step
 The update's arithmetic is XLA's cost analysis of one compiled SGD step (`sgd_flops_per_sample_step`,
 `sgd_flops_per_iteration`, per device) and `sgd_tflops_per_s` the rate the timed sgd phase reached: compare
 it with the card's dense peak (TF32 / bf16) to see how much faster the update can get without doing less.
+`--profile DIR` traces three runs of the update phase with `jax.profiler` into DIR (one folder per training
+line) and adds `sgd_profile` (device span, kernel time, idle share, time per kernel category: matmul, fusion,
+copy) from `train.profile_summary`, which also writes DIR/.../profile_summary.json with the top kernels.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ import jax
 
 from heracles_jax import bench as raw_bench
 from heracles_jax import cli
-from train import tracker
+from train import profile_summary, tracker
 
 
 def _best(fn: Callable[[], Any], repeats: int) -> float:
@@ -56,7 +59,8 @@ def train_config(num_envs: int, impl: str, preset: str, dtype: str, motions: Seq
 
 def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "float32", iterations: int = 5,
                 motions: Sequence[str] = (), log_every: int = 10, phases: bool = True,
-                encoder_precision: str = "default", init_policy: str | None = None) -> dict:
+                encoder_precision: str = "default", init_policy: str | None = None,
+                profile: str | None = None) -> dict:
     """Env steps/s of the fused PPO iteration and the seconds of each phase (module docstring).
     `init_policy` (a run folder with policy.msgpack) starts from a trained actor, where the first-minibatch
     KL (rollout vs update forward pass of the same params) is worth reading."""
@@ -84,6 +88,8 @@ def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "flo
     ts = state["ts"]
     phase_s = _phase_seconds(phase_fns[0], ts, m, usage, log_every) if phases else {}
     sgd = _sgd_roofline(phase_fns[0]["sgd_cost"](ts), phase_s.get("sgd")) if phases else {}
+    if profile and phases:
+        sgd["sgd_profile"] = _profile_update(phase_fns[0], ts, pathlib.Path(profile) / f"{dtype}_{encoder_precision}")
     steps = cfg.ppo.num_envs * cfg.ppo.rollout_len
     return dict(what="train", impl=impl, envs=num_envs, preset=preset, dtype=dtype,
                 encoder_precision=encoder_precision, init_policy=init_policy,
@@ -123,6 +129,18 @@ def _phase_seconds(phases: dict, ts: Any, m: dict, usage: Callable | None, log_e
     return {"rollout": roll_s, "advantages": adv_s, "sgd": upd_s - adv_s, "logging": _best(host_log, 2) / log_every}
 
 
+def _profile_update(phases: dict, ts: Any, out: pathlib.Path, calls: int = 3) -> dict:
+    """Trace `calls` runs of the update phase (compiled and warm already) into out; the kernel summary."""
+    ts_b, traj, boot = phases["rollout"](ts)
+    jax.block_until_ready(phases["update"](ts_b, traj, boot))
+    with jax.profiler.trace(str(out)):
+        for _ in range(calls):
+            jax.block_until_ready(phases["update"](ts_b, traj, boot))
+    summary = profile_summary.summarize(profile_summary.device_events(profile_summary.load_trace(out)), calls)
+    (out / "profile_summary.json").write_text(json.dumps(summary, indent=1))
+    return {k: summary[k] for k in ("span_s", "busy_s", "idle_fraction", "kernels_per_call", "categories")}
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", type=int, nargs="+", default=[64])
@@ -138,6 +156,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--no-phases", action="store_true", help="time the fused iteration only (3 fewer compiles)")
     p.add_argument("--encoder-precision", nargs="+", default=["default"], choices=["highest", "default"])
     p.add_argument("--init-policy", default=None, metavar="DIR", help="start from DIR/policy.msgpack")
+    p.add_argument("--profile", default=None, metavar="DIR", help="trace the update phase into DIR (docstring)")
     p.add_argument("--motions", nargs="*", default=(), help="motion cache of the training line (default synthetic)")
     p.add_argument("--generator-batch", type=int, default=256, help="batch of the batched-replan benchmark")
     a = p.parse_args(argv)
@@ -159,7 +178,7 @@ def main(argv: list[str] | None = None) -> None:
             combos = [(d, e) for d in a.dtype for e in a.encoder_precision] if "train" in a.what else []
             for dtype, enc in combos:
                 r = bench_train(n, impl, preset, dtype, a.iterations, a.motions, phases=not a.no_phases,
-                                encoder_precision=enc, init_policy=a.init_policy)
+                                encoder_precision=enc, init_policy=a.init_policy, profile=a.profile)
                 if raw is not None:
                     r["ratio_to_raw"] = r["env_steps_per_s"] / raw["control_steps_per_s"]
                 if env_rate is not None:
