@@ -5,7 +5,8 @@
 # continued anywhere with `python -m train.tracker --continue DIR`. Runs live in $HJ (/tmp/hj): the next
 # call on the same warm machine resumes them exactly (`--resume`); a fresh machine continues the learner
 # state in $CONTINUE (default checkpoints/tracker).
-#   STAGES     any of: bench-warp bench-jax bench-train bench-brax bench-mj41 tracker baseline generator gen-bg mjx-push mjx-push-bg
+#   STAGES     any of: bench-warp bench-jax bench-train bench-brax bench-mj41 tracker baseline schedule generator gen-bg
+#              mjx-push mjx-push-bg
 #              fidelity (default: tracker)
 #   ENVS       benchmark batch sizes (default "4096 16384");  IMPL  tracker impl (default warp)
 #   ITERS      tracker iterations target (default 100000: the time limit ends the run)
@@ -18,7 +19,7 @@
 #   GEN_ARGS   arguments of `train.generator` for the generator stage (an --out under $HJ)
 #   BENCH_VARIANTS  0: bench-train times only float32/TF32 (no exact-encoder and bf16 lines)
 #   BRAX_STEPS env-step budget of bench-brax, brax PPO and ours each (default 100000000); BRAX_IMPL its impl, BRAX_ENVS its batch,
-#              BRAX_LIMIT caps its seconds
+#              BRAX_LIMIT caps its seconds, BRAX_TRAINERS which run (default "brax ours")
 #   GEN_SET    the generator runs of the gen-bg stage (scripts/gpu_generators.sh: main | ablations)
 #   GEN_LIMIT  seconds for gen-bg (runs beside the tracker on the same GPU, with its own memory share)
 #   FID_ARGS   arguments of `eval.plan_fidelity` for the fidelity stage
@@ -31,6 +32,7 @@
 #              in .whl41/ (mujoco, mujoco-core, mujoco-mjx 4.1, trimesh and pytest), in separate processes on
 #              the same card (MJ41_ORDER, default "3.17 4.1"; ENVS sizes), then the model tests under 4.1; impl jax (default) or warp (warp-lang 1.19 must be
 #              in .whl41/ or copied to /tmp/warp119_part_*)
+#   SCHEDULES  the schedule stage's from-scratch runs (name=FLAGS;...), one after the other (see the stage)
 #   BASELINES  the baseline stage's policies (Tab. 4: mlp transformer vqvae ifsq_bm ifsq_h), trained from scratch
 #              side by side into $HJ/tracker_<name> for BASE_ITERS iterations (default 643 = 253 M steps) or the
 #              time left (BASE_MEM memory share each), or continued from checkpoints/tracker_<name>/learner.json;
@@ -136,12 +138,13 @@ for stage in ${STAGES:-tracker}; do
         --what raw env --steps 20 > "$R/bench-$impl.log" 2>&1
       grep '^{' "$R/bench-$impl.log" | tee -a "$R/bench.jsonl" ;;
     bench-train)
-      # raw + env + the training phase split (float32, TF32 encoder), then the fused iteration with an exact
-      # float32 encoder and with bf16 heads
+      # raw + env + the training phase split (float32, TF32 encoder; BENCH_DTYPES=bfloat16 adds the bf16 heads'
+      # split) with a profile of the update phase ($R/profile, train.profile_summary), then the fused iteration
+      # with an exact float32 encoder and with bf16 heads
       # from the shipped actor, so that the first-minibatch KL (rollout vs update forward pass) means something
       B=(--envs 16384 --impl "${IMPL:-warp}" --motions data_cache/train_real.npz --init-policy checkpoints/tracker)
       timeout "${BENCH_LIMIT:-220}" python3 -m train.bench "${B[@]}" --what raw env train --steps 20 \
-        --dtype float32 > "$R/bench-train.log" 2>&1
+        --dtype float32 ${BENCH_DTYPES:-} --profile "$R/profile" > "$R/bench-train.log" 2>&1
       if [ "${BENCH_VARIANTS:-1}" = 1 ]; then
         timeout "${EXACT_LIMIT:-90}" python3 -m train.bench "${B[@]}" --what train --no-phases --dtype float32 \
           --encoder-precision highest >> "$R/bench-train.log" 2>&1
@@ -150,13 +153,17 @@ for stage in ${STAGES:-tracker}; do
       fi
       grep '^{' "$R/bench-train.log" | tee -a "$R/bench.jsonl" ;;
     bench-brax)
-      # brax PPO on our env (envs/brax_env.py), then our PPO at the same budget: JSON lines, curve.csv/png in
-      # $R/brax; our run's checkpoint, learner state and policy are dropped (the curve is the result)
+      # brax PPO on our env (envs/brax_env.py), then our PPO at the same budget (BRAX_TRAINERS, default "brax
+      # ours"; one each in two calls on a warm machine share $HJ/brax and its curve): JSON lines, curve.csv/png
+      # in $R/brax; our run's checkpoint, learner state and policy stay behind (the curve is the result)
       bl=$(( $(left) - 30 )); [ -n "${BRAX_LIMIT:-}" ] && [ "$BRAX_LIMIT" -lt "$bl" ] && bl=$BRAX_LIMIT
       timeout "$bl" python3 -m train.bench_brax --envs "${BRAX_ENVS:-16384}" --impl "${BRAX_IMPL:-${IMPL:-warp}}" \
-        --motions data_cache/train_real.npz --steps ${BRAX_STEPS:-100000000} --ours --out "$R/brax" \
+        --motions data_cache/train_real.npz --steps ${BRAX_STEPS:-100000000} --trainers ${BRAX_TRAINERS:-brax ours} --out "$HJ/brax" \
         > "$R/bench-brax.log" 2>&1
-      echo "bench-brax rc=$?"; rm -rf "$R/brax/ours/ckpt" "$R"/brax/ours/learner.* "$R/brax/ours/policy.msgpack"
+      echo "bench-brax rc=$?"; mkdir -p "$R/brax/ours"
+      find "$HJ/brax" -maxdepth 1 -type f -exec cp {} "$R/brax/" \;
+      [ -d "$HJ/brax/ours" ] && find "$HJ/brax/ours" -maxdepth 1 -type f ! -name 'learner.*' ! -name 'policy.msgpack' \
+        -exec cp {} "$R/brax/ours/" \;
       grep '^{' "$R/bench-brax.log" | tee -a "$R/bench.jsonl" ;;
     tracker)
       if [ -f "$HJ/tracker/config.json" ]; then args=(--resume "$HJ/tracker")
@@ -192,6 +199,21 @@ for stage in ${STAGES:-tracker}; do
       done
       for pid in "${pids[@]}"; do wait "$pid"; echo "baseline rc=$?"; done
       for b in $BASELINES; do echo "$b:"; grep -v '^\s*$' "$R/train_$b.log" | tail -n 2; done ;;
+    schedule)
+      # issue #13 item 1: does a cheaper update learn as fast per wall-clock second? From-scratch gpu-preset runs,
+      # one after the other on the whole card, each with an equal share of the time left (SCHEDULES: ';'-separated
+      # name=FLAGS, e.g. "paper=;fast=--ppo-schedule 2,4 --dtype bfloat16"), into $HJ/tracker_sched_<name>,
+      # same seed; a warm machine resumes them exactly (metrics.csv's wall_s goes on)
+      IFS=';' read -r -a scheds <<< "${SCHEDULES:?set SCHEDULES}"; k=0
+      for entry in "${scheds[@]}"; do
+        name=${entry%%=*}; flags=${entry#*=}; d="$HJ/tracker_sched_$name"
+        tl=$(( ($(left) - ${RESERVE:-45}) / (${#scheds[@]} - k) )); k=$((k + 1))
+        if [ -f "$d/config.json" ]; then a=(--resume "$d")
+        else a=(--preset gpu --motions data_cache/train_real.npz --impl "${IMPL:-warp}" --seed 0 --out "$d" $flags); fi
+        timeout $(( tl + 40 )) python3 -m train.tracker "${a[@]}" --iterations 100000 --time-limit "$tl" \
+          >> "$R/train_sched_$name.log" 2>&1
+        echo "schedule $name rc=$?"; grep -v '^\s*$' "$R/train_sched_$name.log" | tail -n 2
+      done ;;
     generator)
       timeout $(( $(left) - 20 )) python3 -m train.generator ${GEN_ARGS:?set GEN_ARGS} --no-progress \
         > "$R/generator.log" 2>&1

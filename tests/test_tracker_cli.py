@@ -272,9 +272,9 @@ def test_recorded_paths_are_relative_below_the_working_directory(tmp_path, monke
 
 def test_joint_pos_reward_solver_sampler_and_tilt_flags(tmp_path, monkeypatch):
     # --joint-pos-reward W[,SIGMA] lands in env.reward, --solver I,LS in env.solver, --sampler-difficulty in
-    # sampler.difficulty and --tilt-termination in env.termination, for a new run and for --continue (the
-    # learner state depends on none of them; a new difficulty restarts the sampler's statistics), all are
-    # refused with --resume, a bad value is one clear error
+    # sampler.difficulty, --tilt-termination in env.termination and --ppo-schedule in ppo, for a new run and
+    # for --continue (the learner state depends on none of them; a new difficulty restarts the sampler's
+    # statistics), all are refused with --resume, a bad value is one clear error
     monkeypatch.setattr(tracker, "build", _toy_build)
     a = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "1", "--joint-pos-reward", "0.5,0.8",
                        "--out", str(tmp_path / "src")])
@@ -285,7 +285,8 @@ def test_joint_pos_reward_solver_sampler_and_tilt_flags(tmp_path, monkeypatch):
     assert plain.cfg.sampler.difficulty == "score" and int(src_ts.sampler.counts.sum()) > 0
     b = tracker.parse(["--continue", str(plain.out), "--joint-pos-reward", "1", "--solver", "10,20",
                        "--sampler-difficulty", "failure", "--tilt-termination", "gravity_angle,1.0",
-                       "--iterations", "2", "--out", str(tmp_path / "next")])
+                       "--ppo-schedule", "1,2", "--iterations", "2", "--out", str(tmp_path / "next")])
+    assert (b.cfg.ppo.num_epochs, b.cfg.ppo.num_minibatches) == (1, 2)  # the update's schedule: no shape
     assert (b.cfg.env.termination.tilt_test, b.cfg.env.termination.tilt_angle) == ("gravity_angle", 1.0)
     assert (b.cfg.env.reward.joint_pos, b.cfg.env.reward.joint_pos_sigma) == (1.0, 1.0)
     assert b.cfg.env.solver == (10, 20)  # the training physics' Newton budget: not the learner's shape either
@@ -297,6 +298,7 @@ def test_joint_pos_reward_solver_sampler_and_tilt_flags(tmp_path, monkeypatch):
     assert conf["env"]["reward"]["joint_pos"] == 1.0 and conf["env"]["solver"] == [10, 20]
     assert conf["sampler"]["difficulty"] == "failure"
     assert conf["env"]["termination"]["tilt_test"] == "gravity_angle"
+    assert (conf["ppo"]["num_epochs"], conf["ppo"]["num_minibatches"]) == (1, 2)
     # what d measures also changes with the hazard's horizon (a config field, no flag); older runs lack both
     fail25 = dataclasses.replace(b.cfg.sampler, failure_horizon=25.0)
     assert tracker._restart_sampler_if_d_changed(ts, conf["sampler"], b.cfg.sampler) is ts
@@ -305,11 +307,12 @@ def test_joint_pos_reward_solver_sampler_and_tilt_flags(tmp_path, monkeypatch):
     assert tracker._restart_sampler_if_d_changed(src_ts, {}, plain.cfg.sampler) is src_ts
     for flag, bad in [("--joint-pos-reward", v) for v in ("x", "1,0", "-1", "1,2,3")] + \
             [("--solver", v) for v in ("10", "10,0", "a,b")] + [("--sampler-difficulty", "fail")] + \
-            [("--tilt-termination", v) for v in ("angle", "gravity_z,1.0", "gravity_angle,x", "gravity_angle,0")]:
+            [("--tilt-termination", v) for v in ("angle", "gravity_z,1.0", "gravity_angle,x", "gravity_angle,0")] + \
+            [("--ppo-schedule", v) for v in ("2", "0,4", "2,x", "2,5")]:
         with pytest.raises(SystemExit):
             tracker.parse([flag, bad])
     for flag, val in (("--joint-pos-reward", "1"), ("--solver", "10,20"), ("--sampler-difficulty", "failure"),
-                      ("--tilt-termination", "gravity_angle")):
+                      ("--tilt-termination", "gravity_angle"), ("--ppo-schedule", "2,4")):
         with pytest.raises(SystemExit):
             tracker.parse(["--resume", str(plain.out), flag, val])
 

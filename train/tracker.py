@@ -86,14 +86,16 @@ def save_learner(out: pathlib.Path, ts: Any, conf: dict, env_steps: int,
 
 def _without_batch_and_impl(conf: dict) -> dict:
     """A continued run may change the env count, the physics backend and its solver budget, the matmul dtype,
-    whether the critic's lr follows the KL factor, the optional joint-position reward, the sampler's
+    whether the critic's lr follows the KL factor, the update's epochs and minibatches, the optional
+    joint-position reward, the sampler's
     difficulty measure and the tilt termination test: none of them shapes the learner."""
     conf = json.loads(json.dumps(conf))
     conf.get("ppo", {}).pop("num_envs", None)
     conf.get("env", {}).pop("impl", None)
     conf.get("env", {}).pop("solver", None)  # the Newton budget (physics, like impl; absent in older runs)
     conf.get("net", {}).pop("dtype", None)
-    conf.get("ppo", {}).pop("critic_lr_follows_kl", None)
+    for k in ("critic_lr_follows_kl", "num_epochs", "num_minibatches"):  # the update's rule and --ppo-schedule
+        conf.get("ppo", {}).pop(k, None)
     for k in ("joint_pos", "joint_pos_sigma"):  # the optional reward term (--joint-pos-reward): not the learner's shape
         conf.get("env", {}).get("reward", {}).pop(k, None)
     for k in ("difficulty", "failure_horizon"):  # what the sampler's d measures (--sampler-difficulty)

@@ -71,6 +71,9 @@ def build_parser(description: str | None = None) -> argparse.ArgumentParser:
                    help="the tilt failure test of training: 'gravity_z' (BeyondMimic's |g_z - g_z,ref| > 0.8, the "
                         "default; blind to lying on the wrong side) or 'gravity_angle[,RAD]' (the evaluator's angle "
                         "between the body-frame gravity directions > RAD, default 1.2); also with --continue")
+    p.add_argument("--ppo-schedule", default=None, metavar="EPOCHS,MINIBATCHES",
+                   help="the update's schedule per iteration (default 5,4: the paper's; e.g. 2,4 does 40 %% of "
+                        "the update's arithmetic; also with --continue)")
     p.add_argument("--checkpoint-every", type=int, default=None)
     p.add_argument("--out", default="runs/tracker")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR (its config.json)")
@@ -124,6 +127,8 @@ def parse(argv: list[str] | None = None, description: str | None = None) -> Args
             p.error(f"--resume takes its config from {a.resume}/config.json; --sampler-difficulty cannot change "
                     f"it (use --continue)")
         cfg = dataclasses.replace(cfg, sampler=dataclasses.replace(cfg.sampler, difficulty=a.sampler_difficulty))
+    if a.ppo_schedule is not None:
+        cfg = _with_ppo_schedule(p, a, cfg)
     if a.critic_lr_fixed and not a.resume:
         cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, critic_lr_follows_kl=False))
     if a.iterations is not None or a.steps is not None:
@@ -180,6 +185,22 @@ def _with_joint_pos_reward(p: argparse.ArgumentParser, a: argparse.Namespace, cf
     except ValueError as e:
         p.error(f"--joint-pos-reward {a.joint_pos_reward!r}: {e}")
     return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, reward=reward))
+
+
+def _with_ppo_schedule(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
+    """`cfg` with --ppo-schedule EPOCHS,MINIBATCHES as ppo.num_epochs / num_minibatches."""
+    if a.resume:
+        p.error(f"--resume takes its config from {a.resume}/config.json; --ppo-schedule cannot change it "
+                "(use --continue)")
+    try:
+        epochs, minibatches = (int(x) for x in a.ppo_schedule.split(","))
+        samples = cfg.ppo.num_envs * cfg.ppo.rollout_len
+        if samples % minibatches:
+            raise ValueError(f"{minibatches} minibatches do not divide the {samples:,} samples of an iteration")
+        ppo = dataclasses.replace(cfg.ppo, num_epochs=epochs, num_minibatches=minibatches)
+    except ValueError as e:
+        p.error(f"--ppo-schedule {a.ppo_schedule!r}: {e} (expected EPOCHS,MINIBATCHES, e.g. 2,4)")
+    return dataclasses.replace(cfg, ppo=ppo)
 
 
 def _with_solver(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
