@@ -21,6 +21,14 @@ if ls /tmp/warp_part_* >/dev/null 2>&1 && [ ! -f /tmp/site/.heracles-warp ]; the
   "${PIP[@]}" /tmp/warp_lang-1.18.0-py3-none-manylinux_2_28_x86_64.whl || return 1
   touch /tmp/site/.heracles-warp
 fi
+# warp's kernel cache in /tmp/hj (gpu_session.sh returns it once as warp_cache.tar.gz); one carried back in
+# .warpcache/ (or copied to /tmp by a copy call) is unpacked there, which saves warp's ~85 s first compile
+export WARP_CACHE_PATH=/tmp/hj/warp-cache
+for wc in .warpcache/warp_cache.tar.gz /tmp/warp_cache.tar.gz; do
+  if [ -f "$wc" ] && [ ! -f /tmp/hj/.warp-cache-unpacked ]; then
+    mkdir -p "$WARP_CACHE_PATH" && tar xzf "$wc" -C "$WARP_CACHE_PATH" && touch /tmp/hj/.warp-cache-unpacked
+  fi
+done
 export PYTHONPATH=/tmp/site:$PWD
 export PYTHONUNBUFFERED=1
 export JAX_COMPILATION_CACHE_DIR=/tmp/hj/jax-cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=2

@@ -83,6 +83,15 @@ pack() {
   done
   nvidia-smi > "$R/nvidia-smi.txt" 2>&1
   tar czf "$OUT/results.tar.gz" -C "$R" . && rm -rf "$R"
+  # warp's kernel cache, once per machine that compiled it (not one unpacked from .warpcache/), when it fits
+  # beside the rest (<= 15 MiB, total <= 63 MiB): kept in .warpcache/ and carried, it saves the first compile
+  if [ -d /tmp/hj/warp-cache ] && [ ! -f /tmp/hj/.warp-cache-unpacked ] && [ ! -f /tmp/hj/.warp-cache-sent ]; then
+    tar czf /tmp/hj/warp_cache.tar.gz -C /tmp/hj/warp-cache .
+    local wc=$(stat -c %s /tmp/hj/warp_cache.tar.gz) used=$(du -cb "$OUT"/* | tail -n 1 | cut -f1)
+    if [ "$wc" -le 15728640 ] && [ $(( wc + used )) -le 66060288 ]; then
+      mv /tmp/hj/warp_cache.tar.gz "$OUT/" && touch /tmp/hj/.warp-cache-sent
+    else echo "warp kernel cache: $wc bytes, not returned (too large beside the rest)"; fi
+  fi
   ls -la "$OUT"
   local mib=$(( $(du -cb "$OUT"/* | tail -n 1 | cut -f1) / 1048576 ))
   [ "$mib" -gt 63 ] && echo "WARNING: $mib MiB in \$OUT, over the 64 MiB that come back: fetch in a second call"
