@@ -23,7 +23,8 @@ def _clips(path: str | pathlib.Path) -> list[dict]:
 
 
 def compare(cpu: Sequence[dict], mjx: Sequence[dict], window_tol: float = 5.0) -> list[dict]:
-    """One row per (set, push, method) present in both: CR (%) of each, ΔCR, per-window |ΔCR| stats."""
+    """One row per (set, push, method) present in both: CR (%) of each, ΔCR, per-window |ΔCR| stats, the
+    early stops of each and `fall_flips` (windows stopped in one simulator only)."""
     key = lambda r: (r["set"], float(r["push"]), r["method"])  # noqa: E731
     a = {(key(r), r["clip"], r.get("repeat", 0)): r for r in cpu}
     b = {(key(r), r["clip"], r.get("repeat", 0)): r for r in mjx}
@@ -39,18 +40,19 @@ def compare(cpu: Sequence[dict], mjx: Sequence[dict], window_tol: float = 5.0) -
                          cr_mjx=100 * cb, delta=100 * (cb - ca), window_mean_abs=sum(d) / len(d),
                          window_max_abs=max(d), windows_over_tol=sum(x > window_tol for x in d),
                          stopped_cpu=sum(bool(p["stopped"]) for p, _ in pairs),
-                         stopped_mjx=sum(bool(q["stopped"]) for _, q in pairs)))
+                         stopped_mjx=sum(bool(q["stopped"]) for _, q in pairs),
+                         fall_flips=sum(bool(p["stopped"]) != bool(q["stopped"]) for p, q in pairs)))
     return rows
 
 
 def table(rows: Sequence[dict], window_tol: float = 5.0) -> str:
     lines = ["| set | push (m/s) | method | windows | CR CPU (%) | CR MJX (%) | Δ (pts) | mean |Δ| per window | "
-             f"max |Δ| | windows > {window_tol:g} pts | fell CPU / MJX |", "|" + "---|" * 11]
+             f"max |Δ| | windows > {window_tol:g} pts | fell CPU / MJX | fell in one only |", "|" + "---|" * 12]
     for r in rows:
         lines.append(f"| {r['set']} | {r['push']:g} | {r['method']} | {r['windows']} | {r['cr_cpu']:.1f} | "
                      f"{r['cr_mjx']:.1f} | {r['delta']:+.1f} | {r['window_mean_abs']:.1f} | "
                      f"{r['window_max_abs']:.1f} | {r['windows_over_tol']} | {r['stopped_cpu']} / "
-                     f"{r['stopped_mjx']} |")
+                     f"{r['stopped_mjx']} | {r['fall_flips']} |")
     return "\n".join(lines) + "\n"
 
 

@@ -28,7 +28,7 @@ FRAMES = 150
 PUSH, PUSH_REPEATS = 2.5, 4  # strong enough that the shipped tracker falls in some windows
 CFG = mjx_eval.MJXEvalConfig(fall_seconds=0.5, push_sweep=(PUSH,), push_interval=1.0, push_repeats=PUSH_REPEATS)
 WINDOW_TOL = 0.10  # per-window CR (fraction)
-WINDOW_FLIPS = 0.15  # share of windows (at least 1 per group) allowed beyond WINDOW_TOL
+WINDOW_FLIPS = 0.15  # share of windows (at least 1 per group) allowed beyond WINDOW_TOL, or falling in one only
 SET_TOL = 0.02  # set CR without pushes: 2 points (issue #16)
 PUSHED_SET_TOL = 0.05  # under pushes a 3 s window either falls or not: 24 windows, a flip moves CR ~1 point
 
@@ -74,12 +74,27 @@ def tracker_runs(sets, tracker):
     return jobs, mjx, _cpu(Runner(tracker), jobs)
 
 
+def check_rows(rows):
+    """Set CR within SET_TOL (PUSHED_SET_TOL under pushes). Without pushes the loops are the same and at most
+    WINDOW_FLIPS of the windows may differ by more than WINDOW_TOL. Under pushes a window is a bifurcation
+    (2.5 m/s kicks: most windows fall) and the fall's moment moves by tenths of a second between the CPU and
+    MJX physics, so a window's CR differs by 10-20 points when both fall (measured 2026-12-20: 1 and 5 of 24
+    windows over WINDOW_TOL with the tracker and with Heracles, same mean |Δ| of 3.7-3.8): there at most
+    WINDOW_FLIPS of the windows may fall in one simulator only, and the mean per-window |Δ| stays under half
+    of WINDOW_TOL (a push at another time or in another direction would move both)."""
+    for r in rows:
+        bound = max(1, int(WINDOW_FLIPS * r["windows"]))
+        assert abs(r["delta"]) <= 100 * (PUSHED_SET_TOL if r["push"] else SET_TOL), r
+        if r["push"]:
+            assert r["fall_flips"] <= bound and r["window_mean_abs"] <= 100 * WINDOW_TOL / 2, r
+        else:
+            assert r["windows_over_tol"] <= bound, r
+
+
 def _check_agreement(cpu, mjx):
     rows = mjx_agreement.compare(cpu, mjx, window_tol=100 * WINDOW_TOL)
     print("\n" + mjx_agreement.table(rows, 100 * WINDOW_TOL))
-    for r in rows:
-        assert abs(r["delta"]) <= 100 * (PUSHED_SET_TOL if r["push"] else SET_TOL), r
-        assert r["windows_over_tol"] <= max(1, int(WINDOW_FLIPS * r["windows"])), r
+    check_rows(rows)
     return rows
 
 

@@ -7,7 +7,7 @@ import pathlib
 
 import numpy as np
 import pytest
-from test_mjx_eval import PUSH, PUSHED_SET_TOL, SET_TOL, TRACKER, WINDOW_FLIPS, WINDOW_TOL, _cpu, _mjx, short_sets
+from test_mjx_eval import PUSH, TRACKER, WINDOW_TOL, _cpu, _mjx, check_rows, short_sets
 
 from eval import heracles as hz
 from eval import mjx_agreement
@@ -32,9 +32,7 @@ def test_heracles_cr_agrees(heracles_runs):
     rows = mjx_agreement.compare(cpu, mjx, window_tol=100 * WINDOW_TOL)
     print("\n" + mjx_agreement.table(rows, 100 * WINDOW_TOL))
     assert {r["push"] for r in rows} == {0.0, PUSH}
-    for r in rows:
-        assert abs(r["delta"]) <= 100 * (PUSHED_SET_TOL if r["push"] else SET_TOL), r
-        assert r["windows_over_tol"] <= max(1, int(WINDOW_FLIPS * r["windows"])), r
+    check_rows(rows)
     for a, b in zip(cpu, mjx):
         assert a["replans"] == -(-a["simulated"] // 2) and b["replans"] == -(-b["simulated"] // 2)
         np.testing.assert_allclose(a["errors"][:10, :3], b["errors"][:10, :3], atol=0.06, err_msg=a["clip"])
