@@ -148,12 +148,15 @@ for stage in ${STAGES:-tracker}; do
       grep '^{' "$R/bench-$impl.log" | tee -a "$R/bench.jsonl" ;;
     bench-train)
       # raw + env + the training phase split (float32, TF32 encoder; BENCH_DTYPES=bfloat16 adds the bf16 heads'
-      # split) with a profile of the update phase ($R/profile, train.profile_summary), then the fused iteration
+      # split) with a profile of the update phase ($HJ/profile, train.profile_summary), then the fused iteration
       # with an exact float32 encoder and with bf16 heads
       # from the shipped actor, so that the first-minibatch KL (rollout vs update forward pass) means something
       B=(--envs 16384 --impl "${IMPL:-warp}" --motions data_cache/train_real.npz --init-policy checkpoints/tracker)
       timeout "${BENCH_LIMIT:-220}" python3 -m train.bench "${B[@]}" --what raw env train --steps 20 \
-        --dtype float32 ${BENCH_DTYPES:-} --profile "$R/profile" > "$R/bench-train.log" 2>&1
+        --dtype float32 ${BENCH_DTYPES:-} --profile "$HJ/profile" > "$R/bench-train.log" 2>&1
+      # the summaries and the Chrome traces under 5 MB come back (the raw xplane files can be tens of MB)
+      (cd "$HJ" && find profile \( -name profile_summary.json -o \( -name '*.trace.json.gz' -size -5M \) \) \
+        -exec cp --parents {} "$R/" \;) 2>/dev/null
       if [ "${BENCH_VARIANTS:-1}" = 1 ]; then
         timeout "${EXACT_LIMIT:-90}" python3 -m train.bench "${B[@]}" --what train --no-phases --dtype float32 \
           --encoder-precision highest >> "$R/bench-train.log" 2>&1
