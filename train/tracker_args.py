@@ -123,9 +123,7 @@ def parse(argv: list[str] | None = None, description: str | None = None) -> Args
     if a.tilt_termination is not None:
         cfg = _with_tilt_termination(p, a, cfg)
     if a.sampler_difficulty is not None:
-        if a.resume:
-            p.error(f"--resume takes its config from {a.resume}/config.json; --sampler-difficulty cannot change "
-                    f"it (use --continue)")
+        _refuse_with_resume(p, a, "--sampler-difficulty")
         cfg = dataclasses.replace(cfg, sampler=dataclasses.replace(cfg.sampler, difficulty=a.sampler_difficulty))
     if a.ppo_schedule is not None:
         cfg = _with_ppo_schedule(p, a, cfg)
@@ -171,11 +169,15 @@ def _base_config(p: argparse.ArgumentParser, a: argparse.Namespace) -> tuple[Tra
     return cfg, out
 
 
+def _refuse_with_resume(p: argparse.ArgumentParser, a: argparse.Namespace, flags: str) -> None:
+    """Recipe flags change the config, which --resume takes unchanged from its run: one clear error."""
+    if a.resume:
+        p.error(f"--resume takes its config from {a.resume}/config.json; {flags} cannot change it (use --continue)")
+
+
 def _with_joint_pos_reward(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
     """`cfg` with --joint-pos-reward W[,SIGMA] in env.reward (rewards.RewardConfig.joint_pos)."""
-    if a.resume:
-        p.error(f"--resume takes its config from {a.resume}/config.json; --joint-pos-reward cannot change it "
-                "(use --continue)")
+    _refuse_with_resume(p, a, "--joint-pos-reward")
     parts = [x.strip() for x in a.joint_pos_reward.split(",")]
     try:
         if not 1 <= len(parts) <= 2:
@@ -189,9 +191,7 @@ def _with_joint_pos_reward(p: argparse.ArgumentParser, a: argparse.Namespace, cf
 
 def _with_ppo_schedule(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
     """`cfg` with --ppo-schedule EPOCHS,MINIBATCHES as ppo.num_epochs / num_minibatches."""
-    if a.resume:
-        p.error(f"--resume takes its config from {a.resume}/config.json; --ppo-schedule cannot change it "
-                "(use --continue)")
+    _refuse_with_resume(p, a, "--ppo-schedule")
     try:
         epochs, minibatches = (int(x) for x in a.ppo_schedule.split(","))
         samples = cfg.ppo.num_envs * cfg.ppo.rollout_len
@@ -205,8 +205,7 @@ def _with_ppo_schedule(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: T
 
 def _with_solver(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
     """`cfg` with --solver I,LS as env.solver (robot.load_mj_model(solver=...))."""
-    if a.resume:
-        p.error(f"--resume takes its config from {a.resume}/config.json; --solver cannot change it (use --continue)")
+    _refuse_with_resume(p, a, "--solver")
     try:
         solver = robot.parse_solver(a.solver)
     except ValueError as e:
@@ -216,9 +215,7 @@ def _with_solver(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: Tracker
 
 def _with_tilt_termination(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
     """`cfg` with --tilt-termination TEST[,RAD] in env.termination (envs.config.TerminationConfig.tilt_test)."""
-    if a.resume:
-        p.error(f"--resume takes its config from {a.resume}/config.json; --tilt-termination cannot change it "
-                "(use --continue)")
+    _refuse_with_resume(p, a, "--tilt-termination")
     test, _, rad = a.tilt_termination.partition(",")
     term = cfg.env.termination
     try:
@@ -236,9 +233,7 @@ def _with_generator_args(p: argparse.ArgumentParser, a: argparse.Namespace, cfg:
              if getattr(a, f) is not None]
     if not given:
         return cfg
-    if a.resume:
-        p.error(f"--resume takes its config from {a.resume}/config.json; "
-                f"{', '.join('--' + f.replace('_', '-') for f in given)} cannot change it (use --continue)")
+    _refuse_with_resume(p, a, ", ".join("--" + f.replace("_", "-") for f in given))
     g = cfg.generator
     path = cli.portable_path(a.generator) if a.generator else g.path
     if not path:
