@@ -497,3 +497,22 @@ def test_bench_profiles_the_update_phase(phase_fns, tmp_path):
     assert s["kernels_per_call"] > 10 and 0 < s["busy_s"] and s["span_s"] > 0
     assert sum(r["share"] for r in s["categories"]) == pytest.approx(1.0)
     assert json.loads((tmp_path / "profile_summary.json").read_text())["calls"] == 2
+
+
+def test_bench_ppo_schedule_flag():
+    # make bench --ppo-schedule: the training line's schedule replaced, the preset's kept for 'preset'
+    import argparse
+
+    from train import bench
+
+    assert bench.parse_schedule("preset") is None
+    assert bench.parse_schedule("2,4") == (2, 4)
+    for bad in ("2", "0,4", "a,b", "2,4,1"):
+        with pytest.raises(argparse.ArgumentTypeError, match="EPOCHS,MINIBATCHES|at least 1"):
+            bench.parse_schedule(bad)
+    base = bench.train_config(64, "jax", "gpu", "float32")
+    fast = bench.train_config(64, "jax", "gpu", "float32", schedule=(2, 8))
+    assert (fast.ppo.num_epochs, fast.ppo.num_minibatches) == (2, 8)
+    assert (base.ppo.num_epochs, base.ppo.num_minibatches) == (5, 4)  # the paper's schedule stays the preset
+    assert dataclasses.replace(fast, ppo=base.ppo) == base
+    assert bench.profile_name(fast, "bfloat16", "default") == "bfloat16_default_e2m8"

@@ -5,6 +5,7 @@ impl, measured in the same process; the training line also gives its ratio to th
   python -m train.bench                                               # CPU defaults (small batch)
   python -m train.bench --envs 16384 --impl warp --what raw env train  # the GPU table
   python -m train.bench --envs 16384 --impl warp --what train --dtype float32 bfloat16
+  python -m train.bench --envs 16384 --impl warp --what train --ppo-schedule preset 2,4   # a faster update
 
 Training phases (`phase_s`, seconds per iteration, each a separately jitted program timed to completion):
 rollout (rollout_len env steps with policy and value inference), advantages (GAE, advantage and observation
@@ -50,21 +51,40 @@ def _best(fn: Callable[[], Any], repeats: int) -> float:
 
 
 def train_config(num_envs: int, impl: str, preset: str, dtype: str, motions: Sequence[str] = (),
-                 encoder_precision: str = "default") -> tracker.TrackerConfig:
+                 encoder_precision: str = "default",
+                 schedule: tuple[int, int] | None = None) -> tracker.TrackerConfig:
+    """The preset's tracker config at this batch, impl and dtype; `schedule` = (epochs, minibatches) replaces
+    the preset's PPO schedule (train.tracker --ppo-schedule)."""
     cfg = tracker.TrackerConfig.preset_config(preset, "ifsq")
     net = dataclasses.replace(cfg.net, dtype=dtype, encoder_precision=encoder_precision)
-    return dataclasses.replace(cfg, motions=tuple(motions), ppo=dataclasses.replace(cfg.ppo, num_envs=num_envs),
-                               env=dataclasses.replace(cfg.env, impl=impl), net=net)
+    ppo = dataclasses.replace(cfg.ppo, num_envs=num_envs)
+    if schedule is not None:
+        ppo = dataclasses.replace(ppo, num_epochs=schedule[0], num_minibatches=schedule[1])
+    return dataclasses.replace(cfg, motions=tuple(motions), ppo=ppo, env=dataclasses.replace(cfg.env, impl=impl),
+                               net=net)
+
+
+def parse_schedule(text: str) -> tuple[int, int] | None:
+    """--ppo-schedule's 'EPOCHS,MINIBATCHES' (or 'preset': the preset's own) as a tuple."""
+    if text == "preset":
+        return None
+    try:
+        epochs, minibatches = (int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected EPOCHS,MINIBATCHES (e.g. 2,4) or 'preset'") from None
+    if epochs < 1 or minibatches < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: epochs and minibatches must be at least 1")
+    return epochs, minibatches
 
 
 def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "float32", iterations: int = 5,
                 motions: Sequence[str] = (), log_every: int = 10, phases: bool = True,
                 encoder_precision: str = "default", init_policy: str | None = None,
-                profile: str | None = None) -> dict:
+                profile: str | None = None, schedule: tuple[int, int] | None = None) -> dict:
     """Env steps/s of the fused PPO iteration and the seconds of each phase (module docstring).
     `init_policy` (a run folder with policy.msgpack) starts from a trained actor, where the first-minibatch
     KL (rollout vs update forward pass of the same params) is worth reading."""
-    cfg = train_config(num_envs, impl, preset, dtype, motions, encoder_precision)
+    cfg = train_config(num_envs, impl, preset, dtype, motions, encoder_precision, schedule)
     env, _, init_fn, iteration_fn, actor, _, *phase_fns = tracker.build(cfg, phases=phases)
     usage = tracker.code_usage_fn(actor, cfg)
     if init_policy:
@@ -89,7 +109,8 @@ def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "flo
     phase_s = _phase_seconds(phase_fns[0], ts, m, usage, log_every) if phases else {}
     sgd = _sgd_roofline(phase_fns[0]["sgd_cost"](ts), phase_s.get("sgd")) if phases else {}
     if profile and phases:
-        sgd["sgd_profile"] = _profile_update(phase_fns[0], ts, pathlib.Path(profile) / f"{dtype}_{encoder_precision}")
+        sub = profile_name(cfg, dtype, encoder_precision)
+        sgd["sgd_profile"] = _profile_update(phase_fns[0], ts, pathlib.Path(profile) / sub)
     steps = cfg.ppo.num_envs * cfg.ppo.rollout_len
     return dict(what="train", impl=impl, envs=num_envs, preset=preset, dtype=dtype,
                 encoder_precision=encoder_precision, init_policy=init_policy,
@@ -100,6 +121,11 @@ def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "flo
                 phase_s=phase_s, phase_fraction={k: v / sum(phase_s.values()) for k, v in phase_s.items()},
                 **sgd,
                 nonfinite=float(m["env/nonfinite"]))
+
+
+def profile_name(cfg: tracker.TrackerConfig, dtype: str, encoder_precision: str) -> str:
+    """The --profile subfolder of one training line: dtype, encoder precision and PPO schedule."""
+    return f"{dtype}_{encoder_precision}_e{cfg.ppo.num_epochs}m{cfg.ppo.num_minibatches}"
 
 
 def _sgd_roofline(cost: dict, sgd_s: float | None) -> dict:
@@ -154,6 +180,8 @@ def main(argv: list[str] | None = None) -> None:
                    help="matmul dtype(s) of the training line")
     p.add_argument("--iterations", type=int, default=5, help="timed PPO iterations")
     p.add_argument("--no-phases", action="store_true", help="time the fused iteration only (3 fewer compiles)")
+    p.add_argument("--ppo-schedule", nargs="+", type=parse_schedule, default=[None], metavar="E,M",
+                   help="PPO schedules of the training line: EPOCHS,MINIBATCHES or 'preset' (default)")
     p.add_argument("--encoder-precision", nargs="+", default=["default"], choices=["highest", "default"])
     p.add_argument("--init-policy", default=None, metavar="DIR", help="start from DIR/policy.msgpack")
     p.add_argument("--profile", default=None, metavar="DIR", help="trace the update phase into DIR (docstring)")
@@ -175,10 +203,11 @@ def main(argv: list[str] | None = None) -> None:
                 env_rate = r["control_steps_per_s"]
                 r["ratio_to_raw"] = env_rate / raw["control_steps_per_s"]
                 print(json.dumps({**r, "device": device}), flush=True)
-            combos = [(d, e) for d in a.dtype for e in a.encoder_precision] if "train" in a.what else []
-            for dtype, enc in combos:
+            combos = [(d, e, s) for s in a.ppo_schedule for d in a.dtype for e in a.encoder_precision]
+            for dtype, enc, sched in combos if "train" in a.what else []:
                 r = bench_train(n, impl, preset, dtype, a.iterations, a.motions, phases=not a.no_phases,
-                                encoder_precision=enc, init_policy=a.init_policy, profile=a.profile)
+                                encoder_precision=enc, init_policy=a.init_policy, profile=a.profile,
+                                schedule=sched)
                 if raw is not None:
                     r["ratio_to_raw"] = r["env_steps_per_s"] / raw["control_steps_per_s"]
                 if env_rate is not None:
