@@ -18,6 +18,9 @@
 #              give both a memory share (TRACKER_MEM, FT_MEM: 0.4 each); a warm machine resumes it exactly
 #   GEN_ARGS   arguments of `train.generator` for the generator stage (an --out under $HJ)
 #   BENCH_VARIANTS  0: bench-train times only float32/TF32 (no exact-encoder and bf16 lines)
+#   BENCH_MAIN_DTYPES / BENCH_DTYPES / BENCH_SCHEDULES  bench-train's main lines: dtypes (default float32, plus
+#              BENCH_DTYPES) × PPO schedules ("preset", "E,M": train.bench --ppo-schedule), in that order (the
+#              first is profiled); BENCH_PHASES=0 times the fused iteration only
 #   BRAX_STEPS env-step budget of bench-brax, brax PPO and ours each (default 100000000); BRAX_IMPL its impl, BRAX_ENVS its batch,
 #              BRAX_LIMIT caps its seconds, BRAX_TRAINERS which run (default "brax ours")
 #   GEN_SET    the generator runs of the gen-bg stage (scripts/gpu_generators.sh: main | ablations)
@@ -152,8 +155,10 @@ for stage in ${STAGES:-tracker}; do
       # with an exact float32 encoder and with bf16 heads
       # from the shipped actor, so that the first-minibatch KL (rollout vs update forward pass) means something
       B=(--envs 16384 --impl "${IMPL:-warp}" --motions data_cache/train_real.npz --init-policy checkpoints/tracker)
+      ph=(--profile "$HJ/profile"); [ "${BENCH_PHASES:-1}" = 0 ] && ph=(--no-phases)
       timeout "${BENCH_LIMIT:-220}" python3 -m train.bench "${B[@]}" --what raw env train --steps 20 \
-        --dtype float32 ${BENCH_DTYPES:-} --profile "$HJ/profile" > "$R/bench-train.log" 2>&1
+        --dtype ${BENCH_MAIN_DTYPES:-float32} ${BENCH_DTYPES:-} --ppo-schedule ${BENCH_SCHEDULES:-preset} "${ph[@]}" \
+        > "$R/bench-train.log" 2>&1
       # the summaries and the Chrome traces under 5 MB come back (the raw xplane files can be tens of MB)
       (cd "$HJ" && find profile \( -name profile_summary.json -o \( -name '*.trace.json.gz' -size -5M \) \) \
         -exec cp --parents {} "$R/" \;) 2>/dev/null
