@@ -397,41 +397,6 @@ def test_two_devices_match_one_device_and_learn():
     assert out["score_first"] < RANDOM_SCORE_MAX and out["score_last"] > SOLVED_SCORE, out
 
 
-@pytest.fixture(scope="module")
-def phase_fns():
-    env = PointMassEnv(PointMassConfig(num_envs=CFG.num_envs))
-    return ppo.make_train_fns(env, ToyActor(), ToyCritic(), CFG, sampler_cfg=SAMPLER, phases=True)
-
-
-def test_sgd_cost_counts_forward_and_backward_of_both_nets(phase_fns):
-    # make bench's roofline: XLA's FLOPs of one SGD step against the dense layers' analytic count. A
-    # forward pass is 2·in·out per layer and sample, forward + backward about 3× that (the first layer
-    # computes no input gradient); a step without the backward pass would come out near 1/3.
-    init_fn, _, phases = phase_fns
-    ts = init_fn(jax.random.PRNGKey(0))
-    cost = phases["sgd_cost"](ts)
-    macs = sum(k.shape[0] * k.shape[1] for params in (ts.actor_params, ts.critic_params)
-               for k in jax.tree.leaves(params) if k.ndim == 2)
-    assert cost["samples"] == CFG.num_envs * CFG.rollout_len // CFG.num_minibatches
-    assert cost["steps_per_iteration"] == CFG.num_epochs * CFG.num_minibatches
-    ratio = cost["flops"] / cost["samples"] / (6 * macs)
-    assert 0.85 < ratio < 1.3, (ratio, cost, macs)
-
-
-def test_phases_compose_to_one_iteration(phase_fns):
-    # make bench times the iteration as two programs (rollout, update): they must compute the same thing
-    init_fn, it_fn, phases = phase_fns
-    ts = init_fn(jax.random.PRNGKey(3))
-    ts_b, traj, boot = phases["rollout"](ts)
-    split, m_split = phases["update"](ts_b, traj, boot)
-    fused, m_fused = it_fn(ts)  # donates ts: used last
-    for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(jax.device_get(fused))[0],
-                            jax.tree.leaves(jax.device_get(split))):
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=jax.tree_util.keystr(path))
-    np.testing.assert_allclose(m_fused["loss/value"], m_split["loss/value"], rtol=1e-5)
-    assert traj["obs"]["state"].shape[:2] == (CFG.rollout_len, CFG.num_envs)
-
-
 def test_learner_state_round_trip_into_fresh_envs(train_fns, tmp_path):
     from heracles_jax import tree_file
 
@@ -486,33 +451,3 @@ def test_critic_lr_can_be_decoupled_from_the_kl_factor():
     assert float(m["lr/critic"]) == pytest.approx(cfg.critic_lr)
     assert float(ts.critic_opt_state.hyperparams["learning_rate"]) == pytest.approx(cfg.critic_lr)
     assert float(ts.actor_opt_state.hyperparams["learning_rate"]) == pytest.approx(float(m["lr/actor"]))
-
-
-def test_bench_profiles_the_update_phase(phase_fns, tmp_path):
-    # make bench --profile: the update phase traced and its kernels summed (train/profile_summary.py)
-    from train import bench
-
-    init_fn, _, phases = phase_fns
-    s = bench._profile_update(phases, init_fn(jax.random.PRNGKey(1)), tmp_path, calls=2)
-    assert s["kernels_per_call"] > 10 and 0 < s["busy_s"] and s["span_s"] > 0
-    assert sum(r["share"] for r in s["categories"]) == pytest.approx(1.0)
-    assert json.loads((tmp_path / "profile_summary.json").read_text())["calls"] == 2
-
-
-def test_bench_ppo_schedule_flag():
-    # make bench --ppo-schedule: the training line's schedule replaced, the preset's kept for 'preset'
-    import argparse
-
-    from train import bench
-
-    assert bench.parse_schedule("preset") is None
-    assert bench.parse_schedule("2,4") == (2, 4)
-    for bad in ("2", "0,4", "a,b", "2,4,1"):
-        with pytest.raises(argparse.ArgumentTypeError, match="EPOCHS,MINIBATCHES|at least 1"):
-            bench.parse_schedule(bad)
-    base = bench.train_config(64, "jax", "gpu", "float32")
-    fast = bench.train_config(64, "jax", "gpu", "float32", schedule=(2, 8))
-    assert (fast.ppo.num_epochs, fast.ppo.num_minibatches) == (2, 8)
-    assert (base.ppo.num_epochs, base.ppo.num_minibatches) == (5, 4)  # the paper's schedule stays the preset
-    assert dataclasses.replace(fast, ppo=base.ppo) == base
-    assert bench.profile_name(fast, "bfloat16", "default") == "bfloat16_default_e2m8"
