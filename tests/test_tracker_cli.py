@@ -285,18 +285,19 @@ def test_joint_pos_reward_solver_sampler_and_tilt_flags(tmp_path, monkeypatch):
     assert plain.cfg.sampler.difficulty == "score" and int(src_ts.sampler.counts.sum()) > 0
     b = tracker.parse(["--continue", str(plain.out), "--joint-pos-reward", "1", "--solver", "10,20",
                        "--sampler-difficulty", "failure", "--tilt-termination", "gravity_angle,1.0",
-                       "--ppo-schedule", "1,2", "--iterations", "2", "--out", str(tmp_path / "next")])
+                       "--ppo-schedule", "1,2", "--sampler-cap", "20", "--iterations", "2",
+                       "--out", str(tmp_path / "next")])
     assert (b.cfg.ppo.num_epochs, b.cfg.ppo.num_minibatches) == (1, 2)  # the update's schedule: no shape
     assert (b.cfg.env.termination.tilt_test, b.cfg.env.termination.tilt_angle) == ("gravity_angle", 1.0)
     assert (b.cfg.env.reward.joint_pos, b.cfg.env.reward.joint_pos_sigma) == (1.0, 1.0)
     assert b.cfg.env.solver == (10, 20)  # the training physics' Newton budget: not the learner's shape either
-    assert b.cfg.sampler.difficulty == "failure"
+    assert b.cfg.sampler.difficulty == "failure" and b.cfg.sampler.cap == 20.0
     ts = tracker.train(b.cfg, b.out, quiet=True, continue_from=b.continue_from)
     assert int(ts.iteration) == 2
     assert int(ts.sampler.counts.sum()) == 16 * 24  # restarted, then one iteration's env steps as visits
     conf = json.loads((b.out / "config.json").read_text())
     assert conf["env"]["reward"]["joint_pos"] == 1.0 and conf["env"]["solver"] == [10, 20]
-    assert conf["sampler"]["difficulty"] == "failure"
+    assert conf["sampler"]["difficulty"] == "failure" and conf["sampler"]["cap"] == 20.0
     assert conf["env"]["termination"]["tilt_test"] == "gravity_angle"
     assert (conf["ppo"]["num_epochs"], conf["ppo"]["num_minibatches"]) == (1, 2)
     # what d measures also changes with the hazard's horizon (a config field, no flag); older runs lack both
@@ -307,12 +308,13 @@ def test_joint_pos_reward_solver_sampler_and_tilt_flags(tmp_path, monkeypatch):
     assert tracker._restart_sampler_if_d_changed(src_ts, {}, plain.cfg.sampler) is src_ts
     for flag, bad in [("--joint-pos-reward", v) for v in ("x", "1,0", "-1", "1,2,3")] + \
             [("--solver", v) for v in ("10", "10,0", "a,b")] + [("--sampler-difficulty", "fail")] + \
+            [("--sampler-cap", v) for v in ("0", "-1", "x")] + \
             [("--tilt-termination", v) for v in ("angle", "gravity_z,1.0", "gravity_angle,x", "gravity_angle,0")] + \
             [("--ppo-schedule", v) for v in ("2", "0,4", "2,x", "2,5")]:
         with pytest.raises(SystemExit):
             tracker.parse([flag, bad])
     for flag, val in (("--joint-pos-reward", "1"), ("--solver", "10,20"), ("--sampler-difficulty", "failure"),
-                      ("--tilt-termination", "gravity_angle"), ("--ppo-schedule", "2,4")):
+                      ("--tilt-termination", "gravity_angle"), ("--ppo-schedule", "2,4"), ("--sampler-cap", "9")):
         with pytest.raises(SystemExit):
             tracker.parse(["--resume", str(plain.out), flag, val])
 

@@ -88,7 +88,7 @@ def _without_batch_and_impl(conf: dict) -> dict:
     """A continued run may change the env count, the physics backend and its solver budget, the matmul dtype,
     whether the critic's lr follows the KL factor, the update's epochs and minibatches, the optional
     joint-position reward, the sampler's
-    difficulty measure and the tilt termination test: none of them shapes the learner."""
+    difficulty measure and cap and the tilt termination test: none of them shapes the learner."""
     conf = json.loads(json.dumps(conf))
     conf.get("ppo", {}).pop("num_envs", None)
     conf.get("env", {}).pop("impl", None)
@@ -98,7 +98,7 @@ def _without_batch_and_impl(conf: dict) -> dict:
         conf.get("ppo", {}).pop(k, None)
     for k in ("joint_pos", "joint_pos_sigma"):  # the optional reward term (--joint-pos-reward): not the learner's shape
         conf.get("env", {}).get("reward", {}).pop(k, None)
-    for k in ("difficulty", "failure_horizon"):  # what the sampler's d measures (--sampler-difficulty)
+    for k in ("difficulty", "failure_horizon", "cap"):  # what the sampler's d measures, its cap c (--sampler-*)
         conf.get("sampler", {}).pop(k, None)
     for k in ("tilt_test", "tilt_angle"):  # the tilt failure test (--tilt-termination): when episodes end
         conf.get("env", {}).get("termination", {}).pop(k, None)

@@ -67,6 +67,9 @@ def build_parser(description: str | None = None) -> argparse.ArgumentParser:
                    help="what the adaptive sampler's bin difficulty measures: 'score' (the paper: 1 - mean "
                         "tracking score, at the start bin) or 'failure' (termination hazard where it happens; "
                         "heracles_jax.sampler); also with --continue, whose sampler statistics then start over")
+    p.add_argument("--sampler-cap", type=float, default=None, metavar="C",
+                   help="the adaptive sampler's cap c of Eq. 17, F^ = min(F, c·mean F) (default 3): a larger c lets "
+                        "the hardest bins (e.g. get-ups) take more of the episode starts; also with --continue")
     p.add_argument("--tilt-termination", default=None, metavar="TEST[,RAD]",
                    help="the tilt failure test of training: 'gravity_z' (BeyondMimic's |g_z - g_z,ref| > 0.8, the "
                         "default; blind to lying on the wrong side) or 'gravity_angle[,RAD]' (the evaluator's angle "
@@ -125,6 +128,11 @@ def parse(argv: list[str] | None = None, description: str | None = None) -> Args
     if a.sampler_difficulty is not None:
         _refuse_with_resume(p, a, "--sampler-difficulty")
         cfg = dataclasses.replace(cfg, sampler=dataclasses.replace(cfg.sampler, difficulty=a.sampler_difficulty))
+    if a.sampler_cap is not None:
+        _refuse_with_resume(p, a, "--sampler-cap")
+        if not a.sampler_cap > 0:
+            p.error(f"--sampler-cap {a.sampler_cap}: must be > 0")
+        cfg = dataclasses.replace(cfg, sampler=dataclasses.replace(cfg.sampler, cap=a.sampler_cap))
     if a.ppo_schedule is not None:
         cfg = _with_ppo_schedule(p, a, cfg)
     if a.critic_lr_fixed and not a.resume:
