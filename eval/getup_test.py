@@ -1,0 +1,238 @@
+"""Can the tracker stand up? (issue #13: the fall plateau.) Every get-up of a corpus is rolled out on CPU
+MuJoCo (`eval.rollout`) from a start ON the reference, `--lead` s before the reference pelvis leaves the
+ground for the last time (its last frame below 0.3 m), without the early stop, until `--tail` s after the
+reference stands again (the fall_recovery view's 0.65 m). A get-up counts as stood when the robot's pelvis
+is above 0.6 m (`fall_analysis.UP_Z`) over the final second. The same starts are also driven open loop:
+PD targets = the reference's joint positions, no policy, with actuators `--open-loop-gain` times stiffer and
+stronger than the robot's (with its own soft gains even a standing pose falls open loop; 10× holds it), which
+says whether following the joints alone lifts the body. Each row also gives the reference's lowest point
+(its floor-colliding geoms at the reference poses; retargeted get-ups often sink knees and elbows into the
+floor, which the simulated robot cannot).
+
+With a tracker folder that holds a learner state (`learner.json`), the training sampler's per-bin
+difficulty is also summed by the reference phase of each bin (`rise`: the pelvis starts below 0.35 m and
+ends 0.15 m higher; `down`: below 0.3 m throughout; `low`: dips below 0.45 m; `up`: the rest): what training
+itself measured in the get-ups (with `--sampler-difficulty failure`, F is the termination hazard per bin).
+
+    python -m eval.getup_test --tracker checkpoints/tracker --motions data_cache/train_real.npz --out runs/getup_train
+    python -m eval.getup_test --tracker checkpoints/tracker --motions data_cache/test_real.npz --out runs/getup_test
+
+Writes results.md and results.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+
+import numpy as np
+
+from eval.fall_analysis import UP_Z
+from heracles_jax import cli
+
+DOWN_Z = 0.3  # the fall_recovery view's `low`
+
+
+def getup_segments(lib, meta, lead_s: float = 0.5, tail_s: float = 2.0) -> list:
+    """views.Segment per ground-to-standing transition: from `lead_s` before the reference's last frame
+    below DOWN_Z to `tail_s` after it first stands again (clipped to the clip), named '<clip>@getup<k>'."""
+    from heracles_jax.motion import views
+
+    z = np.asarray(lib.root_pos[:, 2])
+    starts, lengths = np.asarray(lib.clip_start), np.asarray(lib.clip_length)
+    fps = float(meta.fps)
+    out, count = [], {}
+    for f in views.fall_recovery_segments(lib, meta, low=DOWN_Z):
+        zc = z[starts[f.clip]: starts[f.clip] + lengths[f.clip]]
+        last_down = f.ground + int(np.flatnonzero(zc[f.ground: f.end] < DOWN_Z).max())
+        s = max(0, last_down - int(round(lead_s * fps)))
+        e = min(int(lengths[f.clip]), f.end + int(round(tail_s * fps)))
+        k = count.get(f.clip, 0)
+        count[f.clip] = k + 1
+        out.append(views.Segment(f.clip, s, e, f"{meta.clip_names[f.clip]}@getup{k}"))
+    return out
+
+
+def stood(z_robot: np.ndarray, fps: float) -> bool:
+    """The pelvis above UP_Z over the final second of the rollout."""
+    tail = np.asarray(z_robot)[-max(1, int(round(fps))):]
+    return bool(len(tail) and (tail > UP_Z).all())
+
+
+def stiff_model(mj_model, gain: float):
+    """A copy of `mj_model` with every position actuator `gain` times stiffer (kp·gain, kd·√gain: the same
+    damping ratio) and `gain` times stronger (force range)."""
+    import copy
+
+    m = copy.deepcopy(mj_model)
+    m.actuator_gainprm[:, 0] *= gain
+    m.actuator_biasprm[:, 1] *= gain
+    m.actuator_biasprm[:, 2] *= np.sqrt(gain)
+    m.actuator_forcerange[:] *= gain
+    return m
+
+
+def open_loop(mj_model, clip_qpos: np.ndarray, substeps: int, act_ids: np.ndarray) -> np.ndarray:
+    """Pelvis height per control step with PD targets = the reference joints (state set to frame 0)."""
+    import mujoco
+
+    d = mujoco.MjData(mj_model)
+    d.qpos[:] = clip_qpos[0]
+    mujoco.mj_forward(mj_model, d)
+    z = [d.qpos[2]]
+    for t in range(1, len(clip_qpos)):
+        d.ctrl[act_ids] = clip_qpos[t, 7:]
+        for _ in range(substeps):
+            mujoco.mj_step(mj_model, d)
+        z.append(d.qpos[2])
+    return np.asarray(z)
+
+
+def lowest_point(mj_model, qpos: np.ndarray) -> float:
+    """The lowest point of the robot's floor-colliding geoms (spheres, capsules) at pose `qpos` (m; < 0: the
+    pose sinks into the floor)."""
+    import mujoco
+
+    d = mujoco.MjData(mj_model)
+    d.qpos[:] = qpos
+    mujoco.mj_kinematics(mj_model, d)
+    low = np.inf
+    for g in range(mj_model.ngeom):
+        if mj_model.geom_bodyid[g] == 0 or not (mj_model.geom_contype[g] or mj_model.geom_conaffinity[g]):
+            continue
+        z, r = d.geom_xpos[g, 2], mj_model.geom_size[g, 0]
+        if mj_model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:  # the lower end of the segment
+            z -= abs(d.geom_xmat[g].reshape(3, 3)[2, 2] * mj_model.geom_size[g, 1])
+        low = min(low, z - r)
+    return float(low)
+
+
+def rollouts(tracker_path: str, motions: list[str] | None, lead_s: float, tail_s: float, seed: int,
+             open_loop_gain: float = 10.0, log=print):
+    """One row per get-up: the tracker's and the open-loop controller's pelvis heights and verdicts."""
+    from eval.observe import FRAME
+    from eval.policy import load_tracker
+    from eval.rollout import RolloutConfig, Runner
+    from eval.sets import clip_refs
+    from heracles_jax.motion import load_motions, views
+
+    lib, meta = load_motions(motions)
+    segs = getup_segments(lib, meta, lead_s, tail_s)
+    if not segs:
+        raise ValueError(f"{motions or 'the synthetic corpus'}: no get-up (pelvis from below {DOWN_Z} m to standing)")
+    runner = Runner(load_tracker(tracker_path))
+    stiff = stiff_model(runner.model, open_loop_gain)
+    rows = []
+    for c in clip_refs(*views.sub_library(lib, meta, segs)):
+        q_ref = np.stack([FRAME.unpack(c.frames[t])["qpos"] for t in range(c.length)])
+        res = runner.run(c, RolloutConfig(record=True, fall_seconds=float("inf")), seed=seed)
+        z = res["qpos"][:, 2]
+        z_open = open_loop(stiff, q_ref, runner.substeps, runner._act_ids)
+        ref_low = min(lowest_point(runner.model, q) for q in q_ref)
+        rows.append(dict(getup=c.name, frames=c.length, z_ref_start=float(q_ref[0, 2]), ref_lowest=ref_low,
+                         cr=float(res["cr"]),
+                         max_z=float(z.max()), end_z=float(z[-1]), stood=stood(z, c.fps),
+                         open_loop_max_z=float(z_open.max()), open_loop_stood=stood(z_open, c.fps)))
+        log(f"  {c.name}: stood {rows[-1]['stood']} (max pelvis {z.max():.2f} m), "
+            f"open loop {rows[-1]['open_loop_stood']}")
+    return rows
+
+
+def bin_phase(z_bin: np.ndarray) -> str:
+    """The reference phase of one sampler bin from its pelvis heights (module docstring)."""
+    z = np.asarray(z_bin)
+    if z.max() < DOWN_Z:
+        return "down"
+    if z[0] < 0.35 and z[-1] > z[0] + 0.15:
+        return "rise"
+    return "low" if z.min() < 0.45 else "up"
+
+
+def sampler_by_phase(run: pathlib.Path) -> dict | None:
+    """The learner's sampler difficulty F and visit counts summed by bin phase (None without a learner)."""
+    import json
+
+    import jax
+
+    from heracles_jax import checkpoint
+    from train import tracker
+    from train.export_policy import template_config
+
+    if not (run / f"{tracker.LEARNER}.json").is_file():
+        return None
+    cfg = tracker.config_from_dict(json.loads((run / "config.json").read_text()))
+    small = template_config(cfg)
+    _, params, init_fn, _, _, _ = tracker.build(small, clip_order=tracker.recorded_clip_order(run))
+    s = tracker.load_learner(run, init_fn(jax.random.PRNGKey(small.seed)), checkpoint.config_to_dict(small)).sampler
+    lib = params.lib  # the corpus in the learner's clip order: its bins are the sampler's
+    z = np.asarray(lib.root_pos[:, 2])
+    b0, bn = np.asarray(lib.bin_start), np.asarray(lib.bin_length)
+    F, n = np.asarray(s.difficulty), np.asarray(s.counts)
+    out: dict[str, dict] = {}
+    for b in range(len(b0)):
+        ph = out.setdefault(bin_phase(z[b0[b]: b0[b] + bn[b]]), {"bins": 0, "F": [], "visits": 0})
+        ph["bins"] += 1
+        ph["F"].append(float(F[b]))
+        ph["visits"] += int(n[b])
+    return {p: dict(bins=v["bins"], mean_F=float(np.mean(v["F"])), median_F=float(np.median(v["F"])),
+                    visits=v["visits"]) for p, v in out.items()} | {"difficulty": cfg.sampler.difficulty}
+
+
+def table(s: dict) -> str:
+    rows = s["getups"]
+    lines = [f"# Get-up test: {s['tracker']} on {s['motions']}", "",
+             f"Start on the reference {s['lead_s']} s before its last frame below {DOWN_Z} m; stood = pelvis > "
+             f"{UP_Z} m over the final second ({s['tail_s']} s after the reference stands). Open loop: PD on the "
+             f"reference joints, actuators {s['open_loop_gain']:g}× stiffer and stronger.", "",
+             "| get-up | frames | z_ref at start | reference's lowest point | CR | max pelvis z | stood "
+             "| open loop: max z | open loop stood |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['getup']} | {r['frames']} | {r['z_ref_start']:.2f} m | {r['ref_lowest']:+.3f} m | "
+                     f"{100 * r['cr']:.1f} % | "
+                     f"{r['max_z']:.2f} m | {'yes' if r['stood'] else 'no'} | {r['open_loop_max_z']:.2f} m | "
+                     f"{'yes' if r['open_loop_stood'] else 'no'} |")
+    low = np.array([r["ref_lowest"] for r in rows])
+    lines += ["", f"Stood up: tracker {sum(r['stood'] for r in rows)} of {len(rows)}, open loop "
+              f"{sum(r['open_loop_stood'] for r in rows)} of {len(rows)}. The reference sinks into the floor "
+              f"(lowest point < -2 cm) in {int(np.sum(low < -0.02))} of {len(rows)} get-ups (median lowest point "
+              f"{np.median(low):+.3f} m)."]
+    if s.get("sampler"):
+        sp = s["sampler"]
+        lines += ["", f"Training sampler by bin phase (difficulty '{sp['difficulty']}'):", "",
+                  "| phase | bins | mean F | median F | visits |", "|---|---|---|---|---|"]
+        lines += [f"| {p} | {v['bins']} | {v['mean_F']:.3f} | {v['median_F']:.3f} | {v['visits']:,} |"
+                  for p, v in sp.items() if p != "difficulty"]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--tracker", default="checkpoints/tracker", help="a tracker folder or policy.msgpack")
+    p.add_argument("--motions", nargs="*", default=None, help="motion caches (default: the synthetic corpus)")
+    p.add_argument("--lead", type=float, default=0.5, help="seconds before the last ground frame to start")
+    p.add_argument("--tail", type=float, default=2.0, help="seconds after the reference stands to stop")
+    p.add_argument("--open-loop-gain", type=float, default=10.0, help="actuator stiffness/strength factor of the "
+                   "open-loop control (default 10)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="runs/getup_test")
+    a = p.parse_args(argv)
+    with cli.bad_input():
+        rows = rollouts(a.tracker, a.motions, a.lead, a.tail, a.seed, a.open_loop_gain)
+        run = pathlib.Path(a.tracker)
+        sampler = sampler_by_phase(run) if run.is_dir() else None
+    s = dict(tracker=a.tracker, motions=a.motions, lead_s=a.lead, tail_s=a.tail, seed=a.seed,
+             open_loop_gain=a.open_loop_gain, getups=rows,
+             stood=sum(r["stood"] for r in rows), open_loop_stood=sum(r["open_loop_stood"] for r in rows),
+             sampler=sampler)
+    from eval import report
+
+    report.write_md_json(a.out, s, table(s))
+    print(table(s))
+
+
+if __name__ == "__main__":
+    sys.exit(cli.run(main))
