@@ -54,9 +54,14 @@ data: $(STAMP)
 	$(PY) -m heracles_jax.motion build $(TRAIN_FILES) --out data_cache/train_real.npz
 	@if [ -n "$(MIRROR)" ]; then $(PY) -m heracles_jax.motion build $(TRAIN_FILES) --mirror $(MIRROR) \
 	  --out data_cache/train_real_mirror.npz; fi
+	@if [ -n "$(FLOOR)" ]; then $(PY) -m heracles_jax.motion build $(TRAIN_FILES) $(if $(MIRROR),--mirror $(MIRROR)) \
+	  --floor $(FLOOR) --out data_cache/train_real_floor.npz; fi
 
 # MIRROR='fallAndGetUp*' (clip-name patterns): also data_cache/train_real_mirror.npz, the training corpus plus
 # those clips mirrored left-right (continue the shipped learner on it with --grow-corpus)
 MIRROR ?=
+# FLOOR='*' (clip-name patterns): also data_cache/train_real_floor.npz, the training corpus (with MIRROR's copies)
+# whose frames that sink below the floor are lifted onto it (heracles_jax.motion.floor); the held-out set stays
+FLOOR ?=
 TRAIN_FILES = $(filter-out $(addprefix $(MOTIONS)/,$(addsuffix .csv,$(HELDOUT))), \
   $(sort $(wildcard $(MOTIONS)/bones_seed_g1/*.csv)) $(sort $(wildcard $(MOTIONS)/lafan1_g1/*.csv)))

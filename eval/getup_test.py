@@ -31,6 +31,7 @@ import numpy as np
 
 from eval.fall_analysis import UP_Z
 from heracles_jax import cli
+from heracles_jax.motion import floor
 
 DOWN_Z = 0.3  # the fall_recovery view's `low`
 
@@ -90,25 +91,6 @@ def open_loop(mj_model, clip_qpos: np.ndarray, substeps: int, act_ids: np.ndarra
     return np.asarray(z)
 
 
-def lowest_point(mj_model, qpos: np.ndarray) -> float:
-    """The lowest point of the robot's floor-colliding geoms (spheres, capsules) at pose `qpos` (m; < 0: the
-    pose sinks into the floor)."""
-    import mujoco
-
-    d = mujoco.MjData(mj_model)
-    d.qpos[:] = qpos
-    mujoco.mj_kinematics(mj_model, d)
-    low = np.inf
-    for g in range(mj_model.ngeom):
-        if mj_model.geom_bodyid[g] == 0 or not (mj_model.geom_contype[g] or mj_model.geom_conaffinity[g]):
-            continue
-        z, r = d.geom_xpos[g, 2], mj_model.geom_size[g, 0]
-        if mj_model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:  # the lower end of the segment
-            z -= abs(d.geom_xmat[g].reshape(3, 3)[2, 2] * mj_model.geom_size[g, 1])
-        low = min(low, z - r)
-    return float(low)
-
-
 def rollouts(tracker_path: str, motions: list[str] | None, lead_s: float, tail_s: float, seed: int,
              open_loop_gain: float = 10.0, log=print):
     """One row per get-up: the tracker's and the open-loop controller's pelvis heights and verdicts."""
@@ -130,7 +112,7 @@ def rollouts(tracker_path: str, motions: list[str] | None, lead_s: float, tail_s
         res = runner.run(c, RolloutConfig(record=True, fall_seconds=float("inf")), seed=seed)
         z = res["qpos"][:, 2]
         z_open = open_loop(stiff, q_ref, runner.substeps, runner._act_ids)
-        ref_low = min(lowest_point(runner.model, q) for q in q_ref)
+        ref_low = float(floor.lowest_points(runner.model, q_ref).min())
         rows.append(dict(getup=c.name, frames=c.length, z_ref_start=float(q_ref[0, 2]), ref_lowest=ref_low,
                          cr=float(res["cr"]),
                          max_z=float(z.max()), end_z=float(z[-1]), stood=stood(z, c.fps),

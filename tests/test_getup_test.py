@@ -62,12 +62,3 @@ def test_open_loop_holds_a_standing_reference_only_when_stiff(model, clips):
     assert G.stood(z, 50.0) and abs(z[-1] - q[-1, 2]) < 0.03
     assert G.open_loop(model, q, 4, act)[-1] < 0.3
 
-
-def test_lowest_point_of_the_collision_geoms(model, clips):
-    # standing: the feet's spheres touch the floor (the synthetic clips stand on it); lifted 0.1 m: +0.1
-    q = np.asarray(next(c for c in clips if c.name == "stand").qpos[0], np.float64)
-    z0 = G.lowest_point(model, q)
-    assert abs(z0) < 0.01
-    up = q.copy()
-    up[2] += 0.1
-    assert G.lowest_point(model, up) == pytest.approx(z0 + 0.1, abs=1e-9)

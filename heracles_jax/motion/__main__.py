@@ -53,6 +53,7 @@ def cmd_build(a: argparse.Namespace) -> int:
         interp=a.interp,
         fk=a.fk,
         mirror=tuple(a.mirror),
+        floor=tuple(a.floor),
     )
     t0 = time.perf_counter()
     lib, meta, report = build_library(a.sources, cfg)
@@ -121,6 +122,9 @@ def main(argv: list[str] | None = None) -> int:
             s.add_argument("--mirror", nargs="*", default=[], metavar="PATTERN",
                            help="clip-name patterns (e.g. 'fallAndGetUp*') also added left-right mirrored, as "
                                 "NAME_mirror (heracles_jax.motion.mirror)")
+            s.add_argument("--floor", nargs="*", default=[], metavar="PATTERN",
+                           help="clip-name patterns (e.g. '*' or 'fallAndGetUp*') whose frames that sink below the "
+                                "floor are lifted onto it (heracles_jax.motion.floor)")
         else:
             s.add_argument("--clips", action="store_true", help="also list every clip")
     a = p.parse_args(argv)

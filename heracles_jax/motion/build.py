@@ -12,9 +12,10 @@ import pathlib
 from collections.abc import Callable, Iterable
 
 import mujoco
+import numpy as np
 
 from heracles_jax import robot
-from heracles_jax.motion import formats, mirror, process
+from heracles_jax.motion import floor, formats, mirror, process
 from heracles_jax.motion.library import Clip, LibraryMeta, MotionLibrary, library_from_clips
 from heracles_jax.motion.raw import category_from_name
 from heracles_jax.motion.validate import JointLimits, MotionFormatError, validate_motion
@@ -33,6 +34,9 @@ class BuildConfig:
     # clip-name patterns (fnmatch, e.g. "fallAndGetUp*") whose clips also enter left-right mirrored, named
     # NAME_mirror (`motion.mirror`): an augmentation for scarce motions
     mirror: tuple[str, ...] = ()
+    # clip-name patterns whose clips (mirrored copies included) get their sunk frames lifted to the floor
+    # (`motion.floor`: retargeted ground motions put knees and elbows below z = 0)
+    floor: tuple[str, ...] = ()
 
     @property
     def bin_frames(self) -> int:
@@ -86,6 +90,9 @@ def load_clips(
             for raw in raws:
                 raw, warns = validate_motion(raw, limits)
                 qpos = process.resample(raw, cfg.fps, cfg.interp)
+                if any(fnmatch.fnmatchcase(raw.name, pat) for pat in cfg.floor):
+                    qpos, warn = _lift(raw.name, qpos, m)
+                    report.warnings.extend(warn)
                 cat = raw.category or category_from_name(raw.name)
                 new.append(Clip(raw.name, cat, str(path), qpos))
                 report.warnings.extend(warns)
@@ -103,6 +110,16 @@ def load_clips(
     if not clips:
         raise MotionFormatError(", ".join(str(s) for s in sources), "no usable motion clips found")
     return _unique_names(clips), report
+
+
+def _lift(name: str, qpos: np.ndarray, m: mujoco.MjModel) -> tuple[np.ndarray, list[str]]:
+    """`floor.lift` of one clip, with a report line when it moved any frame."""
+    lifted, offset = floor.lift(qpos, m)
+    moved = offset > 1e-6
+    if not moved.any():
+        return qpos, []
+    return lifted.astype(qpos.dtype), [f"{name}: {int(moved.sum())} of {len(qpos)} frames lifted to the floor, by up "
+                                       f"to {100 * offset.max():.1f} cm (motion.floor)"]
 
 
 def _unique_names(clips: list[Clip]) -> list[Clip]:
