@@ -52,10 +52,10 @@ data: $(STAMP)
 	  { echo "make data: no lafan1_g1/ and bones_seed_g1/ in MOTIONS=$(MOTIONS)"; exit 1; }
 	$(PY) -m heracles_jax.motion build $(addprefix $(MOTIONS)/,$(addsuffix .csv,$(HELDOUT))) --out data_cache/test_real.npz
 	$(PY) -m heracles_jax.motion build $(TRAIN_FILES) --out data_cache/train_real.npz
-	@if [ -n "$(MIRROR)" ]; then $(PY) -m heracles_jax.motion build $(TRAIN_FILES) --mirror $(MIRROR) \
+	@if [ -n "$(MIRROR)" ]; then $(PY) -m heracles_jax.motion build $(TRAIN_FILES) --mirror $(call quote,$(MIRROR)) \
 	  --out data_cache/train_real_mirror.npz; fi
-	@if [ -n "$(FLOOR)" ]; then $(PY) -m heracles_jax.motion build $(TRAIN_FILES) $(if $(MIRROR),--mirror $(MIRROR)) \
-	  --floor $(FLOOR) --out data_cache/train_real_floor.npz; fi
+	@if [ -n "$(FLOOR)" ]; then $(PY) -m heracles_jax.motion build $(TRAIN_FILES) $(if $(MIRROR),--mirror $(call quote,$(MIRROR))) \
+	  --floor $(call quote,$(FLOOR)) --out data_cache/train_real_floor.npz; fi
 
 # MIRROR='fallAndGetUp*' (clip-name patterns): also data_cache/train_real_mirror.npz, the training corpus plus
 # those clips mirrored left-right (continue the shipped learner on it with --grow-corpus)
@@ -63,5 +63,7 @@ MIRROR ?=
 # FLOOR='*' (clip-name patterns): also data_cache/train_real_floor.npz, the training corpus (with MIRROR's copies)
 # whose frames that sink below the floor are lifted onto it (heracles_jax.motion.floor); the held-out set stays
 FLOOR ?=
+# clip-name patterns reach the program unexpanded by the shell ('*' would list this folder)
+quote = $(foreach p,$(1),'$(p)')
 TRAIN_FILES = $(filter-out $(addprefix $(MOTIONS)/,$(addsuffix .csv,$(HELDOUT))), \
   $(sort $(wildcard $(MOTIONS)/bones_seed_g1/*.csv)) $(sort $(wildcard $(MOTIONS)/lafan1_g1/*.csv)))
