@@ -92,10 +92,11 @@ def open_loop(mj_model, clip_qpos: np.ndarray, substeps: int, act_ids: np.ndarra
 
 
 def rollouts(tracker_path: str, motions: list[str] | None, lead_s: float, tail_s: float, seed: int,
-             open_loop_gain: float = 10.0, log=print):
+             open_loop_gain: float = 10.0, generator: str | None = None, log=print):
     """One row per get-up: the tracker's and the open-loop controller's pelvis heights and verdicts."""
+    from eval import heracles as hz
     from eval.observe import FRAME
-    from eval.policy import load_tracker
+    from eval.policy import load_generator, load_tracker
     from eval.rollout import RolloutConfig, Runner
     from eval.sets import clip_refs
     from heracles_jax.motion import load_motions, views
@@ -105,6 +106,8 @@ def rollouts(tracker_path: str, motions: list[str] | None, lead_s: float, tail_s
     if not segs:
         raise ValueError(f"{motions or 'the synthetic corpus'}: no get-up (pelvis from below {DOWN_Z} m to standing)")
     runner = Runner(load_tracker(tracker_path))
+    if generator:  # Heracles: the same tracker fed the generator's plans (eval.heracles)
+        runner = Runner(runner.tracker, hz.Planner(load_generator(generator), runner.observer), share=runner)
     stiff = stiff_model(runner.model, open_loop_gain)
     rows = []
     for c in clip_refs(*views.sub_library(lib, meta, segs)):
@@ -164,7 +167,8 @@ def sampler_by_phase(run: pathlib.Path) -> dict | None:
 
 def table(s: dict) -> str:
     rows = s["getups"]
-    lines = [f"# Get-up test: {s['tracker']} on {s['motions']}", "",
+    who = s["tracker"] + (f" + generator {s['generator']}" if s.get("generator") else "")
+    lines = [f"# Get-up test: {who} on {s['motions']}", "",
              f"Start on the reference {s['lead_s']} s before its last frame below {DOWN_Z} m; stood = pelvis > "
              f"{UP_Z} m over the final second ({s['tail_s']} s after the reference stands). Open loop: PD on the "
              f"reference joints, actuators {s['open_loop_gain']:g}× stiffer and stronger.", "",
@@ -177,7 +181,8 @@ def table(s: dict) -> str:
                      f"{r['max_z']:.2f} m | {'yes' if r['stood'] else 'no'} | {r['open_loop_max_z']:.2f} m | "
                      f"{'yes' if r['open_loop_stood'] else 'no'} |")
     low = np.array([r["ref_lowest"] for r in rows])
-    lines += ["", f"Stood up: tracker {sum(r['stood'] for r in rows)} of {len(rows)}, open loop "
+    lines += ["", f"Stood up: {'Heracles' if s.get('generator') else 'tracker'} {sum(r['stood'] for r in rows)} "
+              f"of {len(rows)}, open loop "
               f"{sum(r['open_loop_stood'] for r in rows)} of {len(rows)}. The reference sinks into the floor "
               f"(lowest point < -2 cm) in {int(np.sum(low < -0.02))} of {len(rows)} get-ups (median lowest point "
               f"{np.median(low):+.3f} m)."]
@@ -195,6 +200,8 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tracker", default="checkpoints/tracker", help="a tracker folder or policy.msgpack")
     p.add_argument("--motions", nargs="*", default=None, help="motion caches (default: the synthetic corpus)")
+    p.add_argument("--generator", default=None, metavar="DIR",
+                   help="also a generator folder: the Heracles loop (tracker + middleware) instead of the tracker")
     p.add_argument("--lead", type=float, default=0.5, help="seconds before the last ground frame to start")
     p.add_argument("--tail", type=float, default=2.0, help="seconds after the reference stands to stop")
     p.add_argument("--open-loop-gain", type=float, default=10.0, help="actuator stiffness/strength factor of the "
@@ -203,10 +210,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", default="runs/getup_test")
     a = p.parse_args(argv)
     with cli.bad_input():
-        rows = rollouts(a.tracker, a.motions, a.lead, a.tail, a.seed, a.open_loop_gain)
+        rows = rollouts(a.tracker, a.motions, a.lead, a.tail, a.seed, a.open_loop_gain, a.generator)
         run = pathlib.Path(a.tracker)
         sampler = sampler_by_phase(run) if run.is_dir() else None
-    s = dict(tracker=a.tracker, motions=a.motions, lead_s=a.lead, tail_s=a.tail, seed=a.seed,
+    s = dict(tracker=a.tracker, generator=a.generator, motions=a.motions, lead_s=a.lead, tail_s=a.tail, seed=a.seed,
              open_loop_gain=a.open_loop_gain, getups=rows,
              stood=sum(r["stood"] for r in rows), open_loop_stood=sum(r["open_loop_stood"] for r in rows),
              sampler=sampler)
