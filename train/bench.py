@@ -36,7 +36,7 @@ import jax
 
 from heracles_jax import bench as raw_bench
 from heracles_jax import cli
-from train import profile_summary, tracker
+from train import profile_summary, tracker, tracker_args
 
 
 def _best(fn: Callable[[], Any], repeats: int) -> float:
@@ -69,12 +69,10 @@ def parse_schedule(text: str) -> tuple[int, int] | None:
     if text == "preset":
         return None
     try:
-        epochs, minibatches = (int(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected EPOCHS,MINIBATCHES (e.g. 2,4) or 'preset'") from None
-    if epochs < 1 or minibatches < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: epochs and minibatches must be at least 1")
-    return epochs, minibatches
+        return tracker_args.parse_ppo_schedule(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"{text!r}: {e} (expected EPOCHS,MINIBATCHES, e.g. 2,4, "
+                                         "or 'preset')") from None
 
 
 def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "float32", iterations: int = 5,

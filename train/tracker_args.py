@@ -197,11 +197,23 @@ def _with_joint_pos_reward(p: argparse.ArgumentParser, a: argparse.Namespace, cf
     return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, reward=reward))
 
 
+def parse_ppo_schedule(text: str) -> tuple[int, int]:
+    """'EPOCHS,MINIBATCHES' (--ppo-schedule of train.tracker and train.bench) -> (epochs, minibatches), both
+    at least 1; ValueError otherwise."""
+    try:
+        epochs, minibatches = (int(x) for x in text.split(","))
+    except ValueError:
+        raise ValueError(f"{text!r} is not two integers") from None
+    if epochs < 1 or minibatches < 1:
+        raise ValueError("epochs and minibatches must be at least 1")
+    return epochs, minibatches
+
+
 def _with_ppo_schedule(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
     """`cfg` with --ppo-schedule EPOCHS,MINIBATCHES as ppo.num_epochs / num_minibatches."""
     _refuse_with_resume(p, a, "--ppo-schedule")
     try:
-        epochs, minibatches = (int(x) for x in a.ppo_schedule.split(","))
+        epochs, minibatches = parse_ppo_schedule(a.ppo_schedule)
         samples = cfg.ppo.num_envs * cfg.ppo.rollout_len
         if samples % minibatches:
             raise ValueError(f"{minibatches} minibatches do not divide the {samples:,} samples of an iteration")
