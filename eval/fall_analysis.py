@@ -94,7 +94,7 @@ def _rollouts(tracker_path: str, motions: list[str] | None, seed: int):
                          f"{DOWN_Z} m back to standing)")
     runner = Runner(load_tracker(tracker_path))
     for c in segments:
-        ref_qpos = np.stack([FRAME.unpack(c.frames[t])["qpos"] for t in range(c.length)])
+        ref_qpos = np.asarray(FRAME.unpack(c.frames)["qpos"])
         yield (c, runner.run(c, RolloutConfig(), seed=seed),
                runner.run(c, RolloutConfig(record=True, fall_seconds=float("inf")), seed=seed), ref_qpos)
 

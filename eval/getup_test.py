@@ -29,11 +29,9 @@ import sys
 
 import numpy as np
 
-from eval.fall_analysis import UP_Z
+from eval.fall_analysis import DOWN_Z, UP_Z
 from heracles_jax import cli
 from heracles_jax.motion import floor
-
-DOWN_Z = 0.3  # the fall_recovery view's `low`
 
 
 def getup_segments(lib, meta, lead_s: float = 0.5, tail_s: float = 2.0) -> list:
@@ -109,12 +107,13 @@ def rollouts(tracker_path: str, motions: list[str] | None, lead_s: float, tail_s
     if generator:  # Heracles: the same tracker fed the generator's plans (eval.heracles)
         runner = Runner(runner.tracker, hz.Planner(load_generator(generator), runner.observer), share=runner)
     stiff = stiff_model(runner.model, open_loop_gain)
+    act_ids = np.asarray(runner.spec.actuator_ids)
     rows = []
     for c in clip_refs(*views.sub_library(lib, meta, segs)):
-        q_ref = np.stack([FRAME.unpack(c.frames[t])["qpos"] for t in range(c.length)])
+        q_ref = np.asarray(FRAME.unpack(c.frames)["qpos"], np.float64)
         res = runner.run(c, RolloutConfig(record=True, fall_seconds=float("inf")), seed=seed)
         z = res["qpos"][:, 2]
-        z_open = open_loop(stiff, q_ref, runner.substeps, runner._act_ids)
+        z_open = open_loop(stiff, q_ref, runner.substeps, act_ids)
         ref_low = float(floor.lowest_points(runner.model, q_ref).min())
         rows.append(dict(getup=c.name, frames=c.length, z_ref_start=float(q_ref[0, 2]), ref_lowest=ref_low,
                          cr=float(res["cr"]),
@@ -137,20 +136,13 @@ def bin_phase(z_bin: np.ndarray) -> str:
 
 def sampler_by_phase(run: pathlib.Path) -> dict | None:
     """The learner's sampler difficulty F and visit counts summed by bin phase (None without a learner)."""
-    import json
-
-    import jax
-
-    from heracles_jax import checkpoint
     from train import tracker
-    from train.export_policy import template_config
+    from train.export_policy import load_run_learner
 
     if not (run / f"{tracker.LEARNER}.json").is_file():
         return None
-    cfg = tracker.config_from_dict(json.loads((run / "config.json").read_text()))
-    small = template_config(cfg)
-    _, params, init_fn, _, _, _ = tracker.build(small, clip_order=tracker.recorded_clip_order(run))
-    s = tracker.load_learner(run, init_fn(jax.random.PRNGKey(small.seed)), checkpoint.config_to_dict(small)).sampler
+    cfg, params, ts, _ = load_run_learner(run)
+    s = ts.sampler
     lib = params.lib  # the corpus in the learner's clip order: its bins are the sampler's
     z = np.asarray(lib.root_pos[:, 2])
     b0, bn = np.asarray(lib.bin_start), np.asarray(lib.bin_length)

@@ -1,6 +1,7 @@
 """eval/getup_test.py without a policy rollout (compile-light): the get-up windows on the synthetic
 lie-down-get-up clip, the stood verdict, the sampler's bin phases and the open-loop PD controller's physics
-(following a standing reference's joints keeps the robot up; with the actuators off it falls)."""
+(following a standing reference's joints keeps the robot up with stiff actuators; with its own soft gains it
+sinks)."""
 
 import numpy as np
 import pytest

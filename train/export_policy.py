@@ -17,6 +17,7 @@ import argparse
 import dataclasses
 import json
 import pathlib
+from typing import Any
 
 import jax
 
@@ -31,19 +32,26 @@ def template_config(cfg: tracker.TrackerConfig, num_envs: int = 2) -> tracker.Tr
                                env=dataclasses.replace(cfg.env, impl="jax"), generator=GeneratorMixConfig())
 
 
-def export_from_learner(run: pathlib.Path, out: pathlib.Path | None = None) -> pathlib.Path:
-    """Write run/policy.msgpack (or `out`) from run/learner.*; returns its path."""
+def load_run_learner(run: pathlib.Path) -> tuple[tracker.TrackerConfig, Any, Any, Any]:
+    """(the run's config, env params, train state, library meta) of run/learner.* in a template of
+    `template_config` (the corpus in the learner's clip order: params.lib's bins are its sampler's)."""
     run = pathlib.Path(run)
     conf_path = run / "config.json"
     if not conf_path.is_file():
         raise SystemExit(f"{run}: no config.json there (not a tracker run folder)")
     if not (run / f"{tracker.LEARNER}.json").is_file():
-        raise SystemExit(f"{run}: no {tracker.LEARNER}.json there (no learner state to export)")
+        raise SystemExit(f"{run}: no {tracker.LEARNER}.json there (no learner state)")
     cfg = tracker.config_from_dict(json.loads(conf_path.read_text()))
     small = template_config(cfg)
-    _, _, init_fn, _, _, meta = tracker.build(small, clip_order=tracker.recorded_clip_order(run))
+    _, params, init_fn, _, _, meta = tracker.build(small, clip_order=tracker.recorded_clip_order(run))
     ts = tracker.load_learner(run, init_fn(jax.random.PRNGKey(small.seed)), checkpoint.config_to_dict(small))
-    return tracker.export(run, ts, cfg, meta, out)
+    return cfg, params, ts, meta
+
+
+def export_from_learner(run: pathlib.Path, out: pathlib.Path | None = None) -> pathlib.Path:
+    """Write run/policy.msgpack (or `out`) from run/learner.*; returns its path."""
+    cfg, _, ts, meta = load_run_learner(run)
+    return tracker.export(pathlib.Path(run), ts, cfg, meta, out)
 
 
 def main(argv: list[str] | None = None) -> None:
