@@ -22,7 +22,8 @@
 #              BENCH_DTYPES) × PPO schedules ("preset", "E,M": train.bench --ppo-schedule), in that order (the
 #              first is profiled); BENCH_PHASES=0 times the fused iteration only
 #   BRAX_STEPS env-step budget of bench-brax, brax PPO and ours each (default 100000000); BRAX_IMPL its impl, BRAX_ENVS its batch,
-#              BRAX_LIMIT caps its seconds, BRAX_TRAINERS which run (default "brax ours")
+#              BRAX_LIMIT caps its seconds, BRAX_TRAINERS which run (default "brax ours"), BRAX_SEED_CURVE an
+#              earlier curve.csv to plot beside (the other trainer's rows from another machine)
 #   GEN_SET    the generator runs of the gen-bg stage (scripts/gpu_generators.sh: main | ablations)
 #   GEN_LIMIT  seconds for gen-bg (runs beside the tracker on the same GPU, with its own memory share)
 #   FID_ARGS   arguments of `eval.plan_fidelity` for the fidelity stage
@@ -173,6 +174,10 @@ for stage in ${STAGES:-tracker}; do
       # brax PPO on our env (envs/brax_env.py), then our PPO at the same budget (BRAX_TRAINERS, default "brax
       # ours"; one each in two calls on a warm machine share $HJ/brax and its curve): JSON lines, curve.csv/png
       # in $R/brax; our run's checkpoint, learner state and policy stay behind (the curve is the result)
+      # BRAX_SEED_CURVE: a curve.csv of an earlier machine's run (e.g. docs/results/bench_brax_*_curve.csv) that
+      # a fresh $HJ/brax starts from, so that a trainer run now is plotted beside the other's rows
+      if [ -n "${BRAX_SEED_CURVE:-}" ] && [ ! -f "$HJ/brax/curve.csv" ]; then
+        mkdir -p "$HJ/brax" && cp "$BRAX_SEED_CURVE" "$HJ/brax/curve.csv"; fi
       bl=$(( $(left) - 30 )); [ -n "${BRAX_LIMIT:-}" ] && [ "$BRAX_LIMIT" -lt "$bl" ] && bl=$BRAX_LIMIT
       timeout "$bl" python3 -m train.bench_brax --envs "${BRAX_ENVS:-16384}" --impl "${BRAX_IMPL:-${IMPL:-warp}}" \
         --motions data_cache/train_real.npz --steps ${BRAX_STEPS:-100000000} --trainers ${BRAX_TRAINERS:-brax ours} --out "$HJ/brax" \
