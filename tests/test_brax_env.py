@@ -71,7 +71,9 @@ def test_one_step_equals_tracking_env_step(setup):
     np.testing.assert_allclose(np.asarray(b1.obs["state"]), _flat(t1.obs, ACTOR_KEYS), atol=2e-2)
     np.testing.assert_allclose(np.asarray(b1.obs["privileged_state"]), _flat(t1.obs, ("privileged",)), atol=2e-2)
     np.testing.assert_allclose(np.asarray(b1.pipeline_state.data.qpos), np.asarray(t1.data.qpos), atol=1e-4)
-    np.testing.assert_allclose(np.asarray(b1.metrics["score_per_step"]), np.asarray(t1.metrics["score"]), atol=1e-6)
+    # the score is a mean of the reward's kernels on the same states: the reward's tolerance (1e-6 failed once on
+    # a fresh clone by 2e-6 of float32 rounding; a wrong score term moves it by order 0.1)
+    np.testing.assert_allclose(np.asarray(b1.metrics["score_per_step"]), np.asarray(t1.metrics["score"]), atol=3e-5)
 
 
 def test_done_envs_restart_at_their_first_state(setup):
