@@ -36,6 +36,8 @@ into the program text.
 from __future__ import annotations
 
 import copy
+import itertools
+import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -89,10 +91,7 @@ class BraxTrackingEnv(brax_base.Env):
         Only qpos/qvel/ctrl of the Data are set, no forward pass (as `TrackingEnv.reset_at`): every physics
         step computes the kinematics before integrating, so the first step is TrackingEnv's (tested), and
         the reset compiles in seconds instead of 20-45 s on a CPU."""
-        env = self._env
-        q0 = jnp.asarray(env.spec.default_qpos, jnp.float32)
-        blank = env._blank.replace(qpos=q0, qvel=jnp.zeros(env.mx.nv), ctrl=q0[7:])
-        data, obs, info = env._reset_one(rng, blank, self._probs, self._lib)
+        data, obs, info = self._reset_one(rng)
         rng_next = info.pop("rng")
         zero = jnp.zeros(())
         return brax_base.State(
@@ -135,7 +134,24 @@ class BraxTrackingEnv(brax_base.Env):
     def tracking_env(self) -> TrackingEnv:
         return self._env
 
+    def actor_obs(self, state: jax.Array) -> dict[str, jax.Array]:
+        """The actor's observation keys back from obs['state'] (..., D), any leading batch axes: the inverse
+        of the flattening, so that a policy of our own (dict observations) acts in this env."""
+        shapes = {k: v.shape for k, v in jax.eval_shape(self._reset_one, jax.random.PRNGKey(0))[1].items()}
+        sizes = [math.prod(shapes[k]) for k in self.actor_keys]
+        if state.shape[-1] != sum(sizes):
+            raise ValueError(f"obs['state'] has {state.shape[-1]} entries, the actor keys {self.actor_keys} "
+                             f"{sum(sizes)}")
+        parts = jnp.split(state, list(itertools.accumulate(sizes))[:-1], axis=-1)
+        return {k: x.reshape(state.shape[:-1] + shapes[k]) for k, x in zip(self.actor_keys, parts)}
+
     # ------------------------------------------------------------------ pieces
+    def _reset_one(self, rng: jax.Array) -> tuple[mjx.Data, dict[str, jax.Array], dict[str, Any]]:
+        env = self._env
+        q0 = jnp.asarray(env.spec.default_qpos, jnp.float32)
+        blank = env._blank.replace(qpos=q0, qvel=jnp.zeros(env.mx.nv), ctrl=q0[7:])
+        return env._reset_one(rng, blank, self._probs, self._lib)
+
     def _obs(self, obs: Mapping[str, jax.Array]) -> dict[str, jax.Array]:
         return {"state": flatten_obs(obs, self.actor_keys), "privileged_state": flatten_obs(obs, self.critic_keys)}
 

@@ -173,7 +173,8 @@ for stage in ${STAGES:-tracker}; do
     bench-brax)
       # brax PPO on our env (envs/brax_env.py), then our PPO at the same budget (BRAX_TRAINERS, default "brax
       # ours"; one each in two calls on a warm machine share $HJ/brax and its curve): JSON lines, curve.csv/png
-      # in $R/brax; our run's checkpoint, learner state and policy stay behind (the curve is the result)
+      # in $R/brax with brax's final params; our run's policy and checkpoint files come back, its learner state
+      # stays behind (one evaluator over both final policies: train.bench_brax --evaluate, on the CPU)
       # BRAX_SEED_CURVE: a curve.csv of an earlier machine's run (e.g. docs/results/bench_brax_*_curve.csv) that
       # a fresh $HJ/brax starts from, so that a trainer run now is plotted beside the other's rows
       if [ -n "${BRAX_SEED_CURVE:-}" ] && [ ! -f "$HJ/brax/curve.csv" ]; then
@@ -184,7 +185,7 @@ for stage in ${STAGES:-tracker}; do
         > "$R/bench-brax.log" 2>&1
       echo "bench-brax rc=$?"; mkdir -p "$R/brax/ours"
       find "$HJ/brax" -maxdepth 1 -type f -exec cp {} "$R/brax/" \;
-      [ -d "$HJ/brax/ours" ] && find "$HJ/brax/ours" -maxdepth 1 -type f ! -name 'learner.*' ! -name 'policy.msgpack' \
+      [ -d "$HJ/brax/ours" ] && find "$HJ/brax/ours" -maxdepth 1 -type f ! -name 'learner.*' \
         -exec cp {} "$R/brax/ours/" \;
       grep '^{' "$R/bench-brax.log" | tee -a "$R/bench.jsonl" ;;
     tracker)

@@ -9,8 +9,13 @@ import numpy as np
 import pytest
 from brax.training.acme import running_statistics as rs
 
+from envs.brax_env import ACTOR_KEYS, BraxTrackingEnv, flatten_obs
+from envs.config import EnvConfig
+from envs.tracking import TrackingEnv
+from eval.policy import export_untrained_tracker
 from heracles_jax import networks
-from train import bench_brax
+from heracles_jax.motion import default_library
+from train import bench_brax, bench_brax_eval
 from train.ppo_math import PPOConfig
 
 
@@ -80,3 +85,25 @@ def test_curve_kept_across_calls_and_replot(tmp_path):
     with pytest.raises(bench_brax.cli.BadInputError, match="curve.csv: not a curve"):
         bench_brax.read_curve(tmp_path)
     assert bench_brax.read_curve(tmp_path / "absent") == []
+
+
+def test_shared_evaluator_runs_our_policy_on_brax_observations(tmp_path):
+    """Our policy in brax's evaluator (train/bench_brax_eval.py) acts on brax's flat 'state' exactly as on its
+    own dict observation; sampled actions follow the key; missing final policies are one clear error."""
+    lib, _ = default_library()
+    env = TrackingEnv(EnvConfig.smoke(), num_envs=4)
+    benv = BraxTrackingEnv(env, env.make_params(lib))
+    cfg, params, fn = bench_brax_eval.load_ours(export_untrained_tracker(tmp_path / "ours", preset="smoke"))
+    obs = {"proprio_hist": jax.random.normal(jax.random.PRNGKey(0), (4, 10, 93)),
+           "ref_window": jax.random.normal(jax.random.PRNGKey(1), (4, 10, 41))}
+    flat = {"state": jax.vmap(lambda o: flatten_obs(o, ACTOR_KEYS))(obs)}
+    make = bench_brax_eval.ours_make_policy(benv, fn)
+    mean, _ = make(params, deterministic=True)(flat, jax.random.PRNGKey(2))
+    np.testing.assert_allclose(np.asarray(mean), np.asarray(fn(*params, obs)), atol=1e-6)
+    s1, _ = make(params)(flat, jax.random.PRNGKey(3))
+    s2, _ = make(params)(flat, jax.random.PRNGKey(3))
+    np.testing.assert_array_equal(np.asarray(s1), np.asarray(s2))
+    np.testing.assert_allclose(np.asarray(s1), np.asarray(fn(*params, obs, jax.random.PRNGKey(3))), atol=1e-6)
+    assert float(jnp.abs(s1 - mean).mean()) > 0.1  # exp(init log std) noise
+    with pytest.raises(bench_brax.cli.BadInputError, match="brax_params.pkl: missing"):
+        bench_brax_eval.main([str(tmp_path)])

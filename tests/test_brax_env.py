@@ -60,6 +60,18 @@ def test_reset_equals_tracking_env_reset(setup):
     np.testing.assert_array_equal(np.asarray(b0.pipeline_state.data.qpos), np.asarray(t0.data.qpos))
 
 
+def test_actor_obs_inverts_the_flattening(setup):
+    """obs['state'] back to the actor's keys (our policy acting in brax's evaluator, train/bench_brax_eval.py)."""
+    benv, b0, t0 = setup["benv"], setup["b0"], setup["t0"]
+    back = benv.actor_obs(b0.obs["state"])
+    assert set(back) == set(ACTOR_KEYS)
+    for k in ACTOR_KEYS:
+        assert back[k].shape == t0.obs[k].shape
+        np.testing.assert_allclose(np.asarray(back[k]), np.asarray(t0.obs[k]), atol=1e-6)
+    with pytest.raises(ValueError, match="1339 entries"):
+        benv.actor_obs(b0.obs["state"][:, 1:])
+
+
 def test_one_step_equals_tracking_env_step(setup):
     env, params, lib = setup["env"], setup["params"], setup["lib"]
     t1 = jax.jit(env.step)(setup["t0"], setup["actions"][0], uniform_bin_probs(lib), params)

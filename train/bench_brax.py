@@ -38,6 +38,7 @@ import dataclasses
 import json
 import math
 import pathlib
+import pickle
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -55,6 +56,7 @@ from train import tracker
 from train.ppo_math import PPOConfig
 
 CURVE_KEYS = ("trainer", "env_steps", "episode_return", "episode_length", "episode_score", "wall_s")
+BRAX_PARAMS = "brax_params.pkl"
 MAX_EPOCHS = 10  # brax "epochs" (progress_fn calls): the first holds the compile
 
 
@@ -156,11 +158,12 @@ def steady_rate(steps: Sequence[float], wall: Sequence[float]) -> tuple[float, f
     return rate, wall[0] - steps[0] / rate
 
 
-def run_brax(cfg: tracker.TrackerConfig, updates: int, epochs: int, num_eval_envs: int,
+def run_brax(cfg: tracker.TrackerConfig, updates: int, epochs: int, num_eval_envs: int, out: pathlib.Path,
              on_rows: Callable[[list[dict]], None] = lambda rows: None) -> tuple[dict, list[dict]]:
-    """Train with brax PPO: (summary, curve rows). The curve is brax's default report, its evaluator: one
-    episode (up to the episode cap) of num_eval_envs envs with the stochastic policy before training and
-    after each epoch; brax times it apart from training. on_rows(rows so far) after each evaluation."""
+    """Train with brax PPO: (summary, curve rows); its final parameters go to out/BRAX_PARAMS. The curve is
+    brax's default report, its evaluator: one episode (up to the episode cap) of num_eval_envs envs with the
+    stochastic policy before training and after each epoch; brax times it apart from training. on_rows(rows so
+    far) after each evaluation."""
     from brax.training.agents.ppo import train as brax_ppo
 
     install_device_put_replicated_shim()
@@ -187,12 +190,14 @@ def run_brax(cfg: tracker.TrackerConfig, updates: int, epochs: int, num_eval_env
         on_rows(rows)
 
     print(f"brax PPO: {updates} updates of {per_update:,} env steps, {epochs} evaluations; compiling", flush=True)
-    brax_ppo.train(
+    _, params, _ = brax_ppo.train(
         environment=benv, num_timesteps=total, wrap_env_fn=wrap_for_training, seed=cfg.seed,
         num_evals=epochs + 1, num_eval_envs=num_eval_envs, progress_fn=progress,
         network_factory=network_factory(cfg.net, cfg.ppo),
         **brax_ppo_kwargs(cfg.ppo, cfg.ppo.num_envs, cfg.env.max_episode_steps),
     )
+    with (out / BRAX_PARAMS).open("wb") as f:  # (normalizer, policy, value) as numpy, for one evaluator over both
+        pickle.dump(jax.tree.map(np.asarray, jax.device_get(params)), f)
     rate, compile_s = steady_rate([s for s, _ in epoch_points], [w for _, w in epoch_points])
     summary = dict(what="brax_ppo", env_steps=total, env_steps_per_s=rate, compile_s=compile_s,
                    train_s=epoch_points[-1][1], total_s=time.perf_counter() - t0,
@@ -292,7 +297,7 @@ def main(argv: list[str] | None = None) -> None:
     common = dict(impl=a.impl, envs=a.envs, preset=cfg.preset, device=device, rollout_len=cfg.ppo.rollout_len,
                   epochs=cfg.ppo.num_epochs, minibatches=cfg.ppo.num_minibatches, updates=updates)
     kept = [r for r in read_curve(out) if r["trainer"] not in a.trainers]
-    runs = {"brax": lambda: run_brax(cfg, updates, epochs, min(a.envs, a.eval_envs),
+    runs = {"brax": lambda: run_brax(cfg, updates, epochs, min(a.envs, a.eval_envs), out,
                                      on_rows=lambda rows: write_curves(out, kept + rows)),
             "ours": lambda: run_ours(cfg, updates, out / "ours")}
     with (out / "bench_brax.jsonl").open("a") as log:
