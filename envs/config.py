@@ -54,12 +54,22 @@ class TerminationConfig:
     # "gravity_angle": that angle > tilt_angle (rad) instead (issue #13 item 4; not BeyondMimic's, not the paper's).
     tilt_test: str = "gravity_z"
     tilt_angle: float = 1.2
+    # Near the ground (issue #13: no get-up is ever learned): while the reference pelvis is below low_ref_z m,
+    # the root and end-effector height thresholds are low_ref_scale times larger. Off by default (1.0:
+    # BeyondMimic's and the paper's tests). Along the shipped tracker's 118 floor-lifted get-ups these tests
+    # end a training episode in all 118 before the reference stands, a median 0.08 s after its last ground
+    # frame (eval.getup_test), so a rise is never practised past its start.
+    low_ref_z: float = 0.0
+    low_ref_scale: float = 1.0
 
     def __post_init__(self):
         if self.tilt_test not in ("gravity_z", "gravity_angle"):
             raise ValueError(f"termination tilt_test must be 'gravity_z' or 'gravity_angle', got {self.tilt_test!r}")
         if not 0.0 < self.tilt_angle <= math.pi:
             raise ValueError(f"termination tilt_angle must be in (0, pi] rad, got {self.tilt_angle}")
+        if self.low_ref_z < 0 or self.low_ref_scale < 1:
+            raise ValueError(f"termination near the ground: low_ref_z must be >= 0 m and low_ref_scale >= 1 (it "
+                             f"only relaxes), got {self.low_ref_z}, {self.low_ref_scale}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -262,7 +262,8 @@ class TrackingEnv:
     def _failed(self, rs, ref, steps):
         """Failure termination (after `min_steps`): root height, tilt (projected gravity z, or with
         tilt_test="gravity_angle" the evaluator's angle between the body-frame gravity directions) or an end
-        effector's height too far from the reference."""
+        effector's height too far from the reference (both height thresholds × low_ref_scale while the
+        reference pelvis is below low_ref_z)."""
         tc = self.cfg.termination
         if tc.tilt_test == "gravity_angle":
             tilted = rot.tilt_angle_error(rs.root_quat, ref.root_quat) > tc.tilt_angle
@@ -270,10 +271,11 @@ class TrackingEnv:
             gz = rot.projected_gravity(rs.root_quat)[2]
             gz_ref = rot.projected_gravity(ref.root_quat)[2]
             tilted = jnp.abs(gz - gz_ref) > tc.root_tilt
+        relax = jnp.where(ref.root_pos[2] < tc.low_ref_z, tc.low_ref_scale, 1.0)  # TerminationConfig.low_ref_*
         return (
-            (jnp.abs(rs.root_pos[2] - ref.root_pos[2]) > tc.root_height)
+            (jnp.abs(rs.root_pos[2] - ref.root_pos[2]) > tc.root_height * relax)
             | tilted
-            | jnp.any(jnp.abs(rs.body_pos[self._ee, 2] - ref.body_pos[self._ee, 2]) > tc.end_effector_height)
+            | jnp.any(jnp.abs(rs.body_pos[self._ee, 2] - ref.body_pos[self._ee, 2]) > tc.end_effector_height * relax)
         ) & (steps >= tc.min_steps)
 
     # ------------------------------------------------------------------ batched API

@@ -33,6 +33,8 @@ from eval.fall_analysis import DOWN_Z, UP_Z
 from heracles_jax import cli
 from heracles_jax.motion import floor
 
+STAND_Z = 0.65  # the reference stands again (views.fall_recovery_segments' default)
+
 
 def getup_segments(lib, meta, lead_s: float = 0.5, tail_s: float = 2.0) -> list:
     """views.Segment per ground-to-standing transition: from `lead_s` before the reference's last frame
@@ -89,6 +91,37 @@ def open_loop(mj_model, clip_qpos: np.ndarray, substeps: int, act_ids: np.ndarra
     return np.asarray(z)
 
 
+TESTS = ("root_height", "tilt", "end_effector_height")  # envs.tracking.TrackingEnv._failed, in its order
+
+
+def training_failures(mj_model, q_robot: np.ndarray, q_ref: np.ndarray, term, ee_body_ids: np.ndarray) -> dict:
+    """The control step at which each of training's failure tests (TrackingEnv._failed with the tracker's
+    TerminationConfig `term`, its near-ground relaxation included, gravity_z tilt test) would first end the
+    episode, comparing the rollout with the reference frame by frame from the start (None: never); no test
+    before term.min_steps."""
+    import mujoco
+
+    d = mujoco.MjData(mj_model)
+
+    def frame(q: np.ndarray) -> tuple[float, float, np.ndarray]:
+        """(root z, projected gravity z, end-effector heights); g_z = -R[2,2] of the root quaternion (wxyz)."""
+        d.qpos[:] = q
+        mujoco.mj_kinematics(mj_model, d)
+        x, y = q[4] / np.linalg.norm(q[3:7]), q[5] / np.linalg.norm(q[3:7])
+        return float(q[2]), -(1.0 - 2.0 * (x * x + y * y)), d.xpos[ee_body_ids, 2].copy()
+
+    first: dict[str, int | None] = dict.fromkeys(TESTS)
+    for t in range(term.min_steps, min(len(q_robot), len(q_ref))):
+        (z, gz, ee), (zr, gzr, eer) = frame(q_robot[t]), frame(q_ref[t])
+        relax = term.low_ref_scale if zr < term.low_ref_z else 1.0
+        fired = (abs(z - zr) > term.root_height * relax, abs(gz - gzr) > term.root_tilt,
+                 bool(np.any(np.abs(ee - eer) > term.end_effector_height * relax)))
+        for name, f in zip(TESTS, fired):
+            if f and first[name] is None:
+                first[name] = t
+    return first
+
+
 def rollouts(tracker_path: str, motions: list[str] | None, lead_s: float, tail_s: float, seed: int,
              open_loop_gain: float = 10.0, generator: str | None = None, log=print):
     """One row per get-up: the tracker's and the open-loop controller's pelvis heights and verdicts."""
@@ -115,8 +148,12 @@ def rollouts(tracker_path: str, motions: list[str] | None, lead_s: float, tail_s
         z = res["qpos"][:, 2]
         z_open = open_loop(stiff, q_ref, runner.substeps, act_ids)
         ref_low = float(floor.lowest_points(runner.model, q_ref).min())
+        fails = training_failures(runner.model, res["qpos"], q_ref, runner.tracker.cfg.env.termination,
+                                  np.asarray(runner.spec.end_effector_body_ids))
+        down = int(np.flatnonzero(q_ref[:, 2] < DOWN_Z).max())
         rows.append(dict(getup=c.name, frames=c.length, z_ref_start=float(q_ref[0, 2]), ref_lowest=ref_low,
-                         cr=float(res["cr"]),
+                         cr=float(res["cr"]), fps=float(c.fps), last_down_step=down, train_fail_steps=fails,
+                         ref_stand_step=down + int(np.argmax(q_ref[down:, 2] > STAND_Z)),
                          max_z=float(z.max()), end_z=float(z[-1]), stood=stood(z, c.fps),
                          open_loop_max_z=float(z_open.max()), open_loop_stood=stood(z_open, c.fps)))
         log(f"  {c.name}: stood {rows[-1]['stood']} (max pelvis {z.max():.2f} m), "
@@ -157,6 +194,25 @@ def sampler_by_phase(run: pathlib.Path) -> dict | None:
                     visits=v["visits"]) for p, v in out.items()} | {"difficulty": cfg.sampler.difficulty}
 
 
+def failure_summary(rows: list[dict]) -> dict:
+    """Where training would have ended these rollouts: per get-up the first failure test and its time in s
+    after the reference's last ground frame; counts by test, the median time, and how many end before the
+    reference stands again."""
+    per = []
+    for r in rows:
+        fired = {k: v for k, v in r["train_fail_steps"].items() if v is not None}
+        if not fired:
+            per.append(dict(getup=r["getup"], test=None, after_ground_s=None, before_stand=False))
+            continue
+        test = min(fired, key=lambda k: (fired[k], TESTS.index(k)))
+        per.append(dict(getup=r["getup"], test=test, after_ground_s=(fired[test] - r["last_down_step"]) / r["fps"],
+                        before_stand=fired[test] < r["ref_stand_step"]))
+    t = [p["after_ground_s"] for p in per if p["test"] is not None]
+    return dict(first_test={k: sum(p["test"] == k for p in per) for k in (*TESTS, None)},
+                median_after_ground_s=float(np.median(t)) if t else None,
+                before_stand=sum(p["before_stand"] for p in per), getups=len(per), per_getup=per)
+
+
 def table(s: dict) -> str:
     rows = s["getups"]
     who = s["tracker"] + (f" + generator {s['generator']}" if s.get("generator") else "")
@@ -178,6 +234,14 @@ def table(s: dict) -> str:
               f"{sum(r['open_loop_stood'] for r in rows)} of {len(rows)}. The reference sinks into the floor "
               f"(lowest point < -2 cm) in {int(np.sum(low < -0.02))} of {len(rows)} get-ups (median lowest point "
               f"{np.median(low):+.3f} m)."]
+    if s.get("train_failures"):
+        f = s["train_failures"]
+        counts = ", ".join(f"{k or 'none'} {v}" for k, v in f["first_test"].items())
+        med = f["median_after_ground_s"]
+        lines += ["", f"Training's failure tests (TrackingEnv._failed, the tracker's thresholds) along these "
+                  f"rollouts: the first to fire is {counts}; median {'-' if med is None else f'{med:+.2f}'} s "
+                  f"after the reference's last ground frame; {f['before_stand']} of {f['getups']} before the "
+                  "reference stands again (a training episode there ends before any rise is done)."]
     if s.get("sampler"):
         sp = s["sampler"]
         lines += ["", f"Training sampler by bin phase (difficulty '{sp['difficulty']}'):", "",
@@ -208,7 +272,7 @@ def main(argv: list[str] | None = None) -> None:
     s = dict(tracker=a.tracker, generator=a.generator, motions=a.motions, lead_s=a.lead, tail_s=a.tail, seed=a.seed,
              open_loop_gain=a.open_loop_gain, getups=rows,
              stood=sum(r["stood"] for r in rows), open_loop_stood=sum(r["open_loop_stood"] for r in rows),
-             sampler=sampler)
+             train_failures=failure_summary(rows), sampler=sampler)
     from eval import report
 
     report.write_md_json(a.out, s, table(s))

@@ -174,7 +174,7 @@ for stage in ${STAGES:-tracker}; do
       # brax PPO on our env (envs/brax_env.py), then our PPO at the same budget (BRAX_TRAINERS, default "brax
       # ours"; one each in two calls on a warm machine share $HJ/brax and its curve): JSON lines, curve.csv/png
       # in $R/brax with brax's final params; our run's policy and checkpoint files come back, its learner state
-      # stays behind (one evaluator over both final policies: train.bench_brax --evaluate, on the CPU)
+      # stays behind (one evaluator over both final policies: python -m train.bench_brax_eval, on the CPU)
       # BRAX_SEED_CURVE: a curve.csv of an earlier machine's run (e.g. docs/results/bench_brax_*_curve.csv) that
       # a fresh $HJ/brax starts from, so that a trainer run now is plotted beside the other's rows
       if [ -n "${BRAX_SEED_CURVE:-}" ] && [ ! -f "$HJ/brax/curve.csv" ]; then

@@ -63,3 +63,44 @@ def test_open_loop_holds_a_standing_reference_only_when_stiff(model, clips):
     assert G.stood(z, 50.0) and abs(z[-1] - q[-1, 2]) < 0.03
     assert G.open_loop(model, q, 4, act)[-1] < 0.3
 
+
+
+def test_training_failures_fire_where_the_training_env_fails(model, clips):
+    # the getup test's host-side copy of TrackingEnv._failed (MuJoCo FK, numpy) against the env's own test
+    # on the same frames: a robot drifting up and rolling away from a standing reference; with the
+    # near-ground relaxation (here over the whole clip: the reference stands below 0.9 m) the height tests
+    # fire later and the tilt test is unchanged
+    import types
+
+    import jax.numpy as jnp
+    import mujoco
+
+    from envs.config import EnvConfig, TerminationConfig
+    from envs.tracking import TrackingEnv
+    from heracles_jax import rotations as rot
+
+    stand = next(c for c in clips if c.name == "stand")
+    q_ref = np.asarray(stand.qpos[:60], np.float64)
+    q_rob = q_ref.copy()
+    q_rob[:, 2] += np.linspace(0.0, 0.6, 60)
+    for t in range(60):
+        q_rob[t, 3:7] = np.asarray(rot.quat_mul(rot.quat_from_axis_angle(np.array([1.0, 0, 0]), 0.02 * t),
+                                                q_ref[t, 3:7]))
+    spec = robot.robot_spec(model)
+    d = mujoco.MjData(model)
+
+    def state(q):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(model, d)
+        return types.SimpleNamespace(root_pos=jnp.asarray(q[:3]), root_quat=jnp.asarray(q[3:7]),
+                                     body_pos=jnp.asarray(d.xpos[spec.tracked_body_ids]))
+
+    for term in (TerminationConfig(), TerminationConfig(low_ref_z=0.9, low_ref_scale=2.0)):
+        env = TrackingEnv(EnvConfig(termination=term), num_envs=1)
+        first = G.training_failures(model, q_rob, q_ref, term, spec.end_effector_body_ids)
+        env_fails = [bool(env._failed(state(q_rob[t]), state(q_ref[t]), t)) for t in range(60)]
+        fired = [v for v in first.values() if v is not None]
+        assert fired and min(fired) == env_fails.index(True)
+        assert first["root_height"] == int(np.argmax(np.linspace(0.0, 0.6, 60) > 0.25 * term.low_ref_scale))
+    with pytest.raises(ValueError, match="low_ref_scale >= 1"):
+        TerminationConfig(low_ref_z=0.5, low_ref_scale=0.5)

@@ -272,9 +272,9 @@ def test_recorded_paths_are_relative_below_the_working_directory(tmp_path, monke
 
 def test_joint_pos_reward_solver_sampler_and_tilt_flags(tmp_path, monkeypatch):
     # --joint-pos-reward W[,SIGMA] lands in env.reward, --solver I,LS in env.solver, --sampler-difficulty in
-    # sampler.difficulty, --tilt-termination in env.termination and --ppo-schedule in ppo, for a new run and
-    # for --continue (the learner state depends on none of them; a new difficulty restarts the sampler's
-    # statistics), all are refused with --resume, a bad value is one clear error
+    # sampler.difficulty, --tilt-termination and --low-termination in env.termination and --ppo-schedule in
+    # ppo, for a new run and for --continue (the learner state depends on none of them; a new difficulty
+    # restarts the sampler's statistics), all are refused with --resume, a bad value is one clear error
     monkeypatch.setattr(tracker, "build", _toy_build)
     a = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "1", "--joint-pos-reward", "0.5,0.8",
                        "--out", str(tmp_path / "src")])
@@ -285,8 +285,8 @@ def test_joint_pos_reward_solver_sampler_and_tilt_flags(tmp_path, monkeypatch):
     assert plain.cfg.sampler.difficulty == "score" and int(src_ts.sampler.counts.sum()) > 0
     b = tracker.parse(["--continue", str(plain.out), "--joint-pos-reward", "1", "--solver", "10,20",
                        "--sampler-difficulty", "failure", "--tilt-termination", "gravity_angle,1.0",
-                       "--ppo-schedule", "1,2", "--sampler-cap", "20", "--iterations", "2",
-                       "--out", str(tmp_path / "next")])
+                       "--ppo-schedule", "1,2", "--sampler-cap", "20", "--low-termination", "0.65,2",
+                       "--iterations", "2", "--out", str(tmp_path / "next")])
     assert (b.cfg.ppo.num_epochs, b.cfg.ppo.num_minibatches) == (1, 2)  # the update's schedule: no shape
     assert (b.cfg.env.termination.tilt_test, b.cfg.env.termination.tilt_angle) == ("gravity_angle", 1.0)
     assert (b.cfg.env.reward.joint_pos, b.cfg.env.reward.joint_pos_sigma) == (1.0, 1.0)
@@ -299,6 +299,7 @@ def test_joint_pos_reward_solver_sampler_and_tilt_flags(tmp_path, monkeypatch):
     assert conf["env"]["reward"]["joint_pos"] == 1.0 and conf["env"]["solver"] == [10, 20]
     assert conf["sampler"]["difficulty"] == "failure" and conf["sampler"]["cap"] == 20.0
     assert conf["env"]["termination"]["tilt_test"] == "gravity_angle"
+    assert (conf["env"]["termination"]["low_ref_z"], conf["env"]["termination"]["low_ref_scale"]) == (0.65, 2.0)
     assert (conf["ppo"]["num_epochs"], conf["ppo"]["num_minibatches"]) == (1, 2)
     # what d measures also changes with the hazard's horizon (a config field, no flag); older runs lack both
     fail25 = dataclasses.replace(b.cfg.sampler, failure_horizon=25.0)
@@ -310,11 +311,13 @@ def test_joint_pos_reward_solver_sampler_and_tilt_flags(tmp_path, monkeypatch):
             [("--solver", v) for v in ("10", "10,0", "a,b")] + [("--sampler-difficulty", "fail")] + \
             [("--sampler-cap", v) for v in ("0", "-1", "x")] + \
             [("--tilt-termination", v) for v in ("angle", "gravity_z,1.0", "gravity_angle,x", "gravity_angle,0")] + \
-            [("--ppo-schedule", v) for v in ("2", "0,4", "2,x", "2,5")]:
+            [("--ppo-schedule", v) for v in ("2", "0,4", "2,x", "2,5")] + \
+            [("--low-termination", v) for v in ("0.65", "0.65,0.5", "-1,2", "a,2")]:
         with pytest.raises(SystemExit):
             tracker.parse([flag, bad])
     for flag, val in (("--joint-pos-reward", "1"), ("--solver", "10,20"), ("--sampler-difficulty", "failure"),
-                      ("--tilt-termination", "gravity_angle"), ("--ppo-schedule", "2,4"), ("--sampler-cap", "9")):
+                      ("--tilt-termination", "gravity_angle"), ("--ppo-schedule", "2,4"), ("--sampler-cap", "9"),
+                      ("--low-termination", "0.65,2")):
         with pytest.raises(SystemExit):
             tracker.parse(["--resume", str(plain.out), flag, val])
 

@@ -88,7 +88,7 @@ def _without_batch_and_impl(conf: dict) -> dict:
     """A continued run may change the env count, the physics backend and its solver budget, the matmul dtype,
     whether the critic's lr follows the KL factor, the update's epochs and minibatches, the optional
     joint-position reward, the sampler's
-    difficulty measure and cap and the tilt termination test: none of them shapes the learner."""
+    difficulty measure and cap and the tilt and near-ground termination tests: none of them shapes the learner."""
     conf = json.loads(json.dumps(conf))
     conf.get("ppo", {}).pop("num_envs", None)
     conf.get("env", {}).pop("impl", None)
@@ -100,7 +100,7 @@ def _without_batch_and_impl(conf: dict) -> dict:
         conf.get("env", {}).get("reward", {}).pop(k, None)
     for k in ("difficulty", "failure_horizon", "cap"):  # what the sampler's d measures, its cap c (--sampler-*)
         conf.get("sampler", {}).pop(k, None)
-    for k in ("tilt_test", "tilt_angle"):  # the tilt failure test (--tilt-termination): when episodes end
+    for k in ("tilt_test", "tilt_angle", "low_ref_z", "low_ref_scale"):  # --tilt-/--low-termination: when episodes end
         conf.get("env", {}).get("termination", {}).pop(k, None)
     conf.pop("motions", None)  # where the corpus lies; its clips are matched by build(clip_order=...)
     return conf
@@ -274,7 +274,9 @@ def _banner(cfg: TrackerConfig, num_bins: int, num_clips: int, start: int, out: 
             + (f" solver={cfg.env.solver[0]},{cfg.env.solver[1]}" if cfg.env.solver else "")
             + (f" sampler_difficulty={cfg.sampler.difficulty}" if cfg.sampler.difficulty != "score" else "")
             + (f" tilt_termination=gravity_angle,{cfg.env.termination.tilt_angle:g}"
-               if cfg.env.termination.tilt_test == "gravity_angle" else ""))
+               if cfg.env.termination.tilt_test == "gravity_angle" else "")
+            + (f" low_termination={cfg.env.termination.low_ref_z:g},{cfg.env.termination.low_ref_scale:g}"
+               if cfg.env.termination.low_ref_z > 0 and cfg.env.termination.low_ref_scale > 1 else ""))
 
 
 def _progress(row: dict, done: int, cfg: TrackerConfig, start: int, steps_per_it: int, elapsed: float) -> str:

@@ -74,6 +74,10 @@ def build_parser(description: str | None = None) -> argparse.ArgumentParser:
                    help="the tilt failure test of training: 'gravity_z' (BeyondMimic's |g_z - g_z,ref| > 0.8, the "
                         "default; blind to lying on the wrong side) or 'gravity_angle[,RAD]' (the evaluator's angle "
                         "between the body-frame gravity directions > RAD, default 1.2); also with --continue")
+    p.add_argument("--low-termination", default=None, metavar="Z,SCALE",
+                   help="while the reference pelvis is below Z m, training's root and end-effector height failure "
+                        "thresholds (0.25 m) are SCALE times larger (e.g. 0.65,2: a lagging rise goes on); default "
+                        "off; also with --continue")
     p.add_argument("--ppo-schedule", default=None, metavar="EPOCHS,MINIBATCHES",
                    help="the update's schedule per iteration (default 5,4: the paper's; e.g. 2,4 does 40 %% of "
                         "the update's arithmetic; also with --continue)")
@@ -125,6 +129,8 @@ def parse(argv: list[str] | None = None, description: str | None = None) -> Args
         cfg = _with_solver(p, a, cfg)
     if a.tilt_termination is not None:
         cfg = _with_tilt_termination(p, a, cfg)
+    if a.low_termination is not None:
+        cfg = _with_low_termination(p, a, cfg)
     if a.sampler_difficulty is not None:
         _refuse_with_resume(p, a, "--sampler-difficulty")
         cfg = dataclasses.replace(cfg, sampler=dataclasses.replace(cfg.sampler, difficulty=a.sampler_difficulty))
@@ -244,6 +250,17 @@ def _with_tilt_termination(p: argparse.ArgumentParser, a: argparse.Namespace, cf
         term = dataclasses.replace(term, tilt_test=test, tilt_angle=float(rad) if rad else term.tilt_angle)
     except ValueError as e:
         p.error(f"--tilt-termination {a.tilt_termination!r}: {e}")
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, termination=term))
+
+
+def _with_low_termination(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
+    """`cfg` with --low-termination Z,SCALE in env.termination (TerminationConfig.low_ref_z, low_ref_scale)."""
+    _refuse_with_resume(p, a, "--low-termination")
+    try:
+        z, scale = (float(x) for x in a.low_termination.split(","))
+        term = dataclasses.replace(cfg.env.termination, low_ref_z=z, low_ref_scale=scale)
+    except ValueError as e:
+        p.error(f"--low-termination {a.low_termination!r}: expected Z,SCALE ({e})")
     return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, termination=term))
 
 
