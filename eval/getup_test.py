@@ -23,6 +23,7 @@ Writes results.md and results.json.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import pathlib
 import sys
@@ -123,8 +124,11 @@ def training_failures(mj_model, q_robot: np.ndarray, q_ref: np.ndarray, term, ee
 
 
 def rollouts(tracker_path: str, motions: list[str] | None, lead_s: float, tail_s: float, seed: int,
-             open_loop_gain: float = 10.0, generator: str | None = None, log=print):
-    """One row per get-up: the tracker's and the open-loop controller's pelvis heights and verdicts."""
+             open_loop_gain: float = 10.0, generator: str | None = None, log=print,
+             low_termination: tuple[float, float] | None = None):
+    """One row per get-up: the tracker's and the open-loop controller's pelvis heights and verdicts, and where
+    training's failure tests would end it (with `low_termination` = (low_ref_z, low_ref_scale) in place of the
+    tracker's own near-ground setting)."""
     from eval import heracles as hz
     from eval.observe import FRAME
     from eval.policy import load_generator, load_tracker
@@ -139,6 +143,9 @@ def rollouts(tracker_path: str, motions: list[str] | None, lead_s: float, tail_s
     runner = Runner(load_tracker(tracker_path))
     if generator:  # Heracles: the same tracker fed the generator's plans (eval.heracles)
         runner = Runner(runner.tracker, hz.Planner(load_generator(generator), runner.observer), share=runner)
+    term = runner.tracker.cfg.env.termination
+    if low_termination is not None:
+        term = dataclasses.replace(term, low_ref_z=low_termination[0], low_ref_scale=low_termination[1])
     stiff = stiff_model(runner.model, open_loop_gain)
     act_ids = np.asarray(runner.spec.actuator_ids)
     rows = []
@@ -148,8 +155,7 @@ def rollouts(tracker_path: str, motions: list[str] | None, lead_s: float, tail_s
         z = res["qpos"][:, 2]
         z_open = open_loop(stiff, q_ref, runner.substeps, act_ids)
         ref_low = float(floor.lowest_points(runner.model, q_ref).min())
-        fails = training_failures(runner.model, res["qpos"], q_ref, runner.tracker.cfg.env.termination,
-                                  np.asarray(runner.spec.end_effector_body_ids))
+        fails = training_failures(runner.model, res["qpos"], q_ref, term, np.asarray(runner.spec.end_effector_body_ids))
         down = int(np.flatnonzero(q_ref[:, 2] < DOWN_Z).max())
         rows.append(dict(getup=c.name, frames=c.length, z_ref_start=float(q_ref[0, 2]), ref_lowest=ref_low,
                          cr=float(res["cr"]), fps=float(c.fps), last_down_step=down, train_fail_steps=fails,
@@ -208,8 +214,10 @@ def failure_summary(rows: list[dict]) -> dict:
         per.append(dict(getup=r["getup"], test=test, after_ground_s=(fired[test] - r["last_down_step"]) / r["fps"],
                         before_stand=fired[test] < r["ref_stand_step"]))
     t = [p["after_ground_s"] for p in per if p["test"] is not None]
+    rise = [(r["ref_stand_step"] - r["last_down_step"]) / r["fps"] for r in rows]
     return dict(first_test={k: sum(p["test"] == k for p in per) for k in (*TESTS, None)},
                 median_after_ground_s=float(np.median(t)) if t else None,
+                median_rise_s=float(np.median(rise)) if rise else None,
                 before_stand=sum(p["before_stand"] for p in per), getups=len(per), per_getup=per)
 
 
@@ -238,10 +246,12 @@ def table(s: dict) -> str:
         f = s["train_failures"]
         counts = ", ".join(f"{k or 'none'} {v}" for k, v in f["first_test"].items())
         med = f["median_after_ground_s"]
-        lines += ["", f"Training's failure tests (TrackingEnv._failed, the tracker's thresholds) along these "
-                  f"rollouts: the first to fire is {counts}; median {'-' if med is None else f'{med:+.2f}'} s "
-                  f"after the reference's last ground frame; {f['before_stand']} of {f['getups']} before the "
-                  "reference stands again (a training episode there ends before any rise is done)."]
+        how = f"--low-termination {s['low_termination']}" if s.get("low_termination") else "the tracker's thresholds"
+        lines += ["", f"Training's failure tests (TrackingEnv._failed, {how}) along these rollouts: the first to "
+                  f"fire is {counts}; median {'-' if med is None else f'{med:+.2f}'} s after the reference's last "
+                  f"ground frame (the reference takes a median {f['median_rise_s']:.2f} s from there to standing); "
+                  f"{f['before_stand']} of {f['getups']} before the reference stands again (a training episode "
+                  "there ends before the rise is done)."]
     if s.get("sampler"):
         sp = s["sampler"]
         lines += ["", f"Training sampler by bin phase (difficulty '{sp['difficulty']}'):", "",
@@ -262,17 +272,29 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--tail", type=float, default=2.0, help="seconds after the reference stands to stop")
     p.add_argument("--open-loop-gain", type=float, default=10.0, help="actuator stiffness/strength factor of the "
                    "open-loop control (default 10)")
+    p.add_argument("--low-termination", default=None, metavar="Z,SCALE",
+                   help="replay training's failure tests with train.tracker --low-termination Z,SCALE (default: "
+                        "the tracker's own)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/getup_test")
     a = p.parse_args(argv)
     with cli.bad_input():
-        rows = rollouts(a.tracker, a.motions, a.lead, a.tail, a.seed, a.open_loop_gain, a.generator)
+        low = None
+        if a.low_termination is not None:
+            try:
+                low = tuple(float(x) for x in a.low_termination.split(","))
+                if len(low) != 2:
+                    raise ValueError("expected Z,SCALE")
+            except ValueError as e:
+                raise cli.BadInputError(f"--low-termination {a.low_termination!r}: {e}") from e
+        rows = rollouts(a.tracker, a.motions, a.lead, a.tail, a.seed, a.open_loop_gain, a.generator,
+                        low_termination=low)
         run = pathlib.Path(a.tracker)
         sampler = sampler_by_phase(run) if run.is_dir() else None
     s = dict(tracker=a.tracker, generator=a.generator, motions=a.motions, lead_s=a.lead, tail_s=a.tail, seed=a.seed,
              open_loop_gain=a.open_loop_gain, getups=rows,
              stood=sum(r["stood"] for r in rows), open_loop_stood=sum(r["open_loop_stood"] for r in rows),
-             train_failures=failure_summary(rows), sampler=sampler)
+             train_failures=failure_summary(rows), low_termination=a.low_termination, sampler=sampler)
     from eval import report
 
     report.write_md_json(a.out, s, table(s))
