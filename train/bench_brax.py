@@ -251,8 +251,9 @@ def write_curves(out: pathlib.Path, rows: list[dict]) -> None:
 def bench_config(a: argparse.Namespace, device: str) -> tracker.TrackerConfig:
     preset = a.preset or ("smoke" if device == "cpu" else "gpu")
     cfg = tracker.TrackerConfig.preset_config(preset, "ifsq")
+    sampler = dataclasses.replace(cfg.sampler, eta=0.0) if getattr(a, "ours_sampler", "") == "uniform" else cfg.sampler
     return dataclasses.replace(
-        cfg, seed=a.seed, motions=tuple(cli.portable_path(m) for m in a.motions),
+        cfg, seed=a.seed, motions=tuple(cli.portable_path(m) for m in a.motions), sampler=sampler,
         ppo=dataclasses.replace(cfg.ppo, num_envs=a.envs), env=dataclasses.replace(cfg.env, impl=a.impl))
 
 
@@ -278,6 +279,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--preset", choices=["smoke", "gpu", "paper"], default=None, help="default smoke on CPU, else gpu")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-envs", type=int, default=128, help="envs of brax's evaluator (its curve)")
+    p.add_argument("--ours-sampler", choices=["adaptive", "uniform"], default="adaptive",
+                   help="our PPO's start bins: the adaptive sampler (default) or uniform ones as brax's (η = 0)")
     p.add_argument("--trainers", nargs="+", choices=["brax", "ours"], default=["brax"],
                    help="which to train, in this order (default brax); the others' rows in --out stay")
     p.add_argument("--replot", action="store_true", help="only write curve.png again from --out's curve.csv")
@@ -295,6 +298,7 @@ def main(argv: list[str] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     updates, epochs = budget(a.steps, a.envs * cfg.ppo.rollout_len)
     common = dict(impl=a.impl, envs=a.envs, preset=cfg.preset, device=device, rollout_len=cfg.ppo.rollout_len,
+                  ours_sampler=a.ours_sampler,
                   epochs=cfg.ppo.num_epochs, minibatches=cfg.ppo.num_minibatches, updates=updates)
     kept = [r for r in read_curve(out) if r["trainer"] not in a.trainers]
     runs = {"brax": lambda: run_brax(cfg, updates, epochs, min(a.envs, a.eval_envs), out,
