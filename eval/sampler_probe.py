@@ -46,9 +46,10 @@ def getup_bins(lib, meta) -> np.ndarray:
 
 
 def collect(run: pathlib.Path, motions: list[str] | None, num_envs: int, rollouts: int, seed: int = 0,
-            tilt_test: str | None = None) -> dict:
+            tilt_test: str | None = None, low_termination: tuple[float, float] | None = None) -> dict:
     """Per-bin env steps and terminations over `rollouts` training rollouts of the tracker in `run`
-    (`tilt_test`: the env's tilt failure test, `TerminationConfig.tilt_test`, instead of the run's own)."""
+    (`tilt_test`: the env's tilt failure test, `TerminationConfig.tilt_test`, instead of the run's own;
+    `low_termination`: (low_ref_z, low_ref_scale), train.tracker --low-termination)."""
     if not (run / "config.json").is_file() or not (run / f"{tracker.LEARNER}.json").is_file():
         raise ValueError(f"{run}: no config.json + {tracker.LEARNER}.json there "
                          f"(not a tracker run with a learner state)")
@@ -56,9 +57,12 @@ def collect(run: pathlib.Path, motions: list[str] | None, num_envs: int, rollout
     cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_envs=num_envs),
                               env=dataclasses.replace(cfg.env, impl="jax"), generator=GeneratorMixConfig(),
                               motions=tuple(motions) if motions else cfg.motions)
+    term = cfg.env.termination
     if tilt_test is not None:
-        term = dataclasses.replace(cfg.env.termination, tilt_test=tilt_test)
-        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, termination=term))
+        term = dataclasses.replace(term, tilt_test=tilt_test)
+    if low_termination is not None:
+        term = dataclasses.replace(term, low_ref_z=low_termination[0], low_ref_scale=low_termination[1])
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, termination=term))
     order = tracker.recorded_clip_order(run)
     _, _, init_fn, _, _, _, phases = tracker.build(cfg, phases=True, clip_order=order)
     ts = tracker.load_learner(run, init_fn(jax.random.PRNGKey(seed)), checkpoint.config_to_dict(cfg))
@@ -124,15 +128,24 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--tilt-termination", choices=["gravity_z", "gravity_angle"], default=None,
                    help="the env's tilt failure test (default: the run's own; envs.config.TerminationConfig)")
+    p.add_argument("--low-termination", default=None, metavar="Z,SCALE",
+                   help="the env's height tests relaxed near the ground (train.tracker --low-termination)")
     p.add_argument("--out", default="runs/sampler_probe")
     a = p.parse_args(argv)
     if a.envs < 1 or a.rollouts < 1:
         p.error("--envs and --rollouts must be >= 1")
+    low = None
+    if a.low_termination is not None:
+        try:
+            z, scale = (float(x) for x in a.low_termination.split(","))
+        except ValueError as e:
+            p.error(f"--low-termination {a.low_termination!r}: expected Z,SCALE ({e})")
+        low = (z, scale)
     with cli.bad_input():
-        c = collect(pathlib.Path(a.tracker), a.motions, a.envs, a.rollouts, a.seed, a.tilt_termination)
+        c = collect(pathlib.Path(a.tracker), a.motions, a.envs, a.rollouts, a.seed, a.tilt_termination, low)
     s = summarize(c["visits"], c["fails"], c["getup"], c["sampler"], c["sampler_cfg"])
     s.update(episode_ends=c["ends"], tracker=a.tracker, envs=a.envs, rollouts=a.rollouts, seed=a.seed,
-             tilt_termination=a.tilt_termination)
+             tilt_termination=a.tilt_termination, low_termination=a.low_termination)
     from eval import report
 
     report.write_md_json(a.out, s, table(s))

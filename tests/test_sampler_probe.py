@@ -36,3 +36,6 @@ def test_not_a_tracker_run_is_one_clear_error(tmp_path):
     with pytest.raises(SystemExit) as e:
         sampler_probe.main(["--tracker", str(tmp_path), "--out", str(tmp_path / "o")])
     assert str(e.value).startswith("error: ") and "not a tracker run" in str(e.value)
+    with pytest.raises(SystemExit) as e:  # argparse's usage error, before any work
+        sampler_probe.main(["--tracker", str(tmp_path), "--low-termination", "0.65", "--out", str(tmp_path / "o")])
+    assert e.value.code == 2
