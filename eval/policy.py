@@ -187,22 +187,11 @@ def load_tracker(path: str | pathlib.Path, solver=()) -> Tracker:
         from eval.onnx_policy import OnnxTracker
 
         return OnnxTracker(tracker_file(path))  # type: ignore[return-value]
-    from heracles_jax import networks
-    from train import ppo
-    from train import tracker as tt
+    from train.tracker_config import load_policy_file
 
     p = tracker_file(path)
-    params, normalizer, conf = checkpoint.load_policy(p)
-    try:
-        cfg = tt.config_from_dict({k: v for k, v in conf.items() if k != "motion_clips"})
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{p}: config is not a tracker config ({e})") from e
-    actor, _ = networks.make_tracker_networks(cfg.net)
-    use_norm = normalizer is not None and cfg.ppo.normalize_obs
-    policy = ppo.make_policy_fn(actor, cfg.ppo.normalizer_config if use_norm else None)
-    to_j = lambda t: jax.tree.map(jnp.asarray, t)  # noqa: E731
-    return Tracker(path=str(p), cfg=cfg, params=to_j(params),
-                   normalizer=to_j(normalizer) if use_norm else None, policy_fn=policy)
+    cfg, params, normalizer, policy = load_policy_file(p)
+    return Tracker(path=str(p), cfg=cfg, params=params, normalizer=normalizer, policy_fn=policy)
 
 
 def with_env_solver(tracker: Any, solver) -> Any:

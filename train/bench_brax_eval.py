@@ -29,25 +29,22 @@ import jax
 
 from envs.brax_env import BraxTrackingEnv, wrap_for_training
 from envs.tracking import TrackingEnv
-from heracles_jax import checkpoint, cli, networks
+from heracles_jax import cli
 from heracles_jax.motion import load_motions
-from train import ppo, tracker
+from train import tracker
 from train.bench_brax import BRAX_PARAMS, network_factory
+from train.tracker_config import load_policy_file
 
 MODES = {"mean": True, "sampled": False}  # name -> deterministic
 
 
 def load_ours(path: pathlib.Path) -> tuple[tracker.TrackerConfig, Any, Callable]:
     """(config, (params, normalizer), policy_fn(params, normalizer, obs, key=None)) of a train.tracker policy."""
-    params, normalizer, conf = checkpoint.load_policy(path)
     try:
-        cfg = tracker.config_from_dict({k: v for k, v in conf.items() if k != "motion_clips"})
-    except (TypeError, ValueError) as e:
-        raise cli.BadInputError(f"{path}: config is not a tracker config ({e})") from e
-    actor, _ = networks.make_tracker_networks(cfg.net)
-    use_norm = normalizer is not None and cfg.ppo.normalize_obs
-    fn = ppo.make_policy_fn(actor, cfg.ppo.normalizer_config if use_norm else None)
-    return cfg, jax.tree.map(jax.numpy.asarray, (params, normalizer if use_norm else None)), fn
+        cfg, params, normalizer, fn = load_policy_file(path)
+    except ValueError as e:
+        raise cli.BadInputError(str(e)) from e
+    return cfg, (params, normalizer), fn
 
 
 def ours_make_policy(benv: BraxTrackingEnv, policy_fn: Callable) -> Callable:

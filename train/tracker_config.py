@@ -4,10 +4,16 @@ policy of train.tracker_policies) and its inverse of `checkpoint.config_to_dict`
 from __future__ import annotations
 
 import dataclasses
+import os
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
 
 from envs.config import EnvConfig
 from envs.generated import GeneratorMixConfig
-from heracles_jax import networks
+from heracles_jax import checkpoint, networks
 from heracles_jax import sampler as sampler_lib
 from train import ppo
 from train.tracker_policies import POLICIES
@@ -73,3 +79,19 @@ def config_from_dict(d: dict) -> TrackerConfig:
         return cls(**kw)
 
     return build(TrackerConfig, d)
+
+
+def load_policy_file(path: str | os.PathLike) -> tuple[TrackerConfig, Any, Any, Callable[..., jax.Array]]:
+    """(config, params, normalizer or None, policy_fn(params, normalizer, obs, key=None)) of a deploy file
+    written by train.tracker (`<run>/policy.msgpack`), leaves as jax arrays; the normalizer is None when the
+    run did not normalize. A config that is not a tracker's is a ValueError naming the file."""
+    params, normalizer, conf = checkpoint.load_policy(path)
+    try:
+        cfg = config_from_dict({k: v for k, v in conf.items() if k != "motion_clips"})
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{path}: config is not a tracker config ({e})") from e
+    actor, _ = networks.make_tracker_networks(cfg.net)
+    use_norm = normalizer is not None and cfg.ppo.normalize_obs
+    policy = ppo.make_policy_fn(actor, cfg.ppo.normalizer_config if use_norm else None)
+    to_j = lambda t: jax.tree.map(jnp.asarray, t)  # noqa: E731
+    return cfg, to_j(params), to_j(normalizer) if use_norm else None, policy
