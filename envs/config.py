@@ -72,6 +72,17 @@ class TerminationConfig:
                              f"only relaxes), got {self.low_ref_z}, {self.low_ref_scale}")
 
 
+
+def parse_low_termination(spec: str) -> tuple[float, float]:
+    """(low_ref_z, low_ref_scale) from 'Z,SCALE' (the --low-termination option of train.tracker and the
+    probes), range-checked as TerminationConfig checks them; ValueError otherwise."""
+    try:
+        z, scale = (float(x) for x in spec.split(","))
+    except ValueError as e:
+        raise ValueError(f"expected Z,SCALE ({e})") from e
+    TerminationConfig(low_ref_z=z, low_ref_scale=scale)  # raises on a value out of range
+    return z, scale
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     impl: str = "jax"

@@ -30,6 +30,7 @@ import sys
 
 import numpy as np
 
+from envs.config import parse_low_termination
 from eval.fall_analysis import DOWN_Z, UP_Z
 from heracles_jax import cli
 from heracles_jax.motion import floor
@@ -282,9 +283,7 @@ def main(argv: list[str] | None = None) -> None:
         low = None
         if a.low_termination is not None:
             try:
-                low = tuple(float(x) for x in a.low_termination.split(","))
-                if len(low) != 2:
-                    raise ValueError("expected Z,SCALE")
+                low = parse_low_termination(a.low_termination)
             except ValueError as e:
                 raise cli.BadInputError(f"--low-termination {a.low_termination!r}: {e}") from e
         rows = rollouts(a.tracker, a.motions, a.lead, a.tail, a.seed, a.open_loop_gain, a.generator,

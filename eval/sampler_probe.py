@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs.config import parse_low_termination
 from envs.generated import GeneratorMixConfig
 from heracles_jax import checkpoint, cli
 from heracles_jax import sampler as sampler_lib
@@ -137,10 +138,9 @@ def main(argv: list[str] | None = None) -> None:
     low = None
     if a.low_termination is not None:
         try:
-            z, scale = (float(x) for x in a.low_termination.split(","))
+            low = parse_low_termination(a.low_termination)
         except ValueError as e:
-            p.error(f"--low-termination {a.low_termination!r}: expected Z,SCALE ({e})")
-        low = (z, scale)
+            p.error(f"--low-termination {a.low_termination!r}: {e}")
     with cli.bad_input():
         c = collect(pathlib.Path(a.tracker), a.motions, a.envs, a.rollouts, a.seed, a.tilt_termination, low)
     s = summarize(c["visits"], c["fails"], c["getup"], c["sampler"], c["sampler_cfg"])

@@ -251,7 +251,7 @@ def write_curves(out: pathlib.Path, rows: list[dict]) -> None:
 def bench_config(a: argparse.Namespace, device: str) -> tracker.TrackerConfig:
     preset = a.preset or ("smoke" if device == "cpu" else "gpu")
     cfg = tracker.TrackerConfig.preset_config(preset, "ifsq")
-    sampler = dataclasses.replace(cfg.sampler, eta=0.0) if getattr(a, "ours_sampler", "") == "uniform" else cfg.sampler
+    sampler = dataclasses.replace(cfg.sampler, eta=0.0) if a.ours_sampler == "uniform" else cfg.sampler
     return dataclasses.replace(
         cfg, seed=a.seed, motions=tuple(cli.portable_path(m) for m in a.motions), sampler=sampler,
         ppo=dataclasses.replace(cfg.ppo, num_envs=a.envs), env=dataclasses.replace(cfg.env, impl=a.impl))

@@ -13,6 +13,7 @@ import json
 import pathlib
 from typing import NamedTuple
 
+from envs.config import parse_low_termination
 from heracles_jax import cli, robot
 from heracles_jax.generator import loop
 from train.tracker_config import TrackerConfig, config_from_dict
@@ -257,10 +258,10 @@ def _with_low_termination(p: argparse.ArgumentParser, a: argparse.Namespace, cfg
     """`cfg` with --low-termination Z,SCALE in env.termination (TerminationConfig.low_ref_z, low_ref_scale)."""
     _refuse_with_resume(p, a, "--low-termination")
     try:
-        z, scale = (float(x) for x in a.low_termination.split(","))
-        term = dataclasses.replace(cfg.env.termination, low_ref_z=z, low_ref_scale=scale)
+        z, scale = parse_low_termination(a.low_termination)
     except ValueError as e:
-        p.error(f"--low-termination {a.low_termination!r}: expected Z,SCALE ({e})")
+        p.error(f"--low-termination {a.low_termination!r}: {e}")
+    term = dataclasses.replace(cfg.env.termination, low_ref_z=z, low_ref_scale=scale)
     return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, termination=term))
 
 
