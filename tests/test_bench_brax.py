@@ -3,6 +3,10 @@ from our PPOConfig, brax networks of our sizes with our normalization convention
 compile-excluded rate. brax PPO itself is not trained here: its CPU smoke (`python -m train.bench_brax --envs
 16 --steps 2000`) compiles for about 2.5 minutes, over this suite's budget for one test (README, Benchmarks)."""
 
+import argparse
+import math
+import pathlib
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -107,3 +111,23 @@ def test_shared_evaluator_runs_our_policy_on_brax_observations(tmp_path):
     assert float(jnp.abs(s1 - mean).mean()) > 0.1  # exp(init log std) noise
     with pytest.raises(bench_brax.cli.BadInputError, match="brax_params.pkl: missing"):
         bench_brax_eval.main([str(tmp_path)])
+
+
+def test_policy_flag_gives_both_trainers_one_observation():
+    """--policy mlp: our MLP baseline on BM observations, and brax's MLP (same widths) on the same keys; the
+    shared evaluator refuses brax parameters trained on another observation with one clear error."""
+    a = argparse.Namespace(preset=None, policy="mlp", ours_sampler="adaptive", seed=0, motions=(), envs=16,
+                           impl="jax")
+    cfg = bench_brax.bench_config(a, "cpu")
+    assert cfg.policy == "mlp" and cfg.env.bm_obs and networks.actor_obs_keys(cfg.net.policy) == ("bm",)
+    lib, _ = default_library()
+    env = TrackingEnv(cfg.env, num_envs=2)
+    benv = BraxTrackingEnv(env, env.make_params(lib), actor_keys=networks.actor_obs_keys(cfg.net.policy))
+    sizes = benv.observation_size
+    obs = jax.eval_shape(benv._reset_one, jax.random.PRNGKey(0))[1]
+    assert sizes["state"] == (math.prod(obs["bm"].shape),) != (1340,)  # the BM observation alone, not iFSQ's
+    ok = (rs.init_state({k: jnp.zeros(v) for k, v in sizes.items()}), None, None)
+    bench_brax_eval.check_brax_inputs(pathlib.Path("p.pkl"), ok, benv)
+    bad = (rs.init_state({"state": jnp.zeros(1340), "privileged_state": jnp.zeros(sizes["privileged_state"])}),)
+    with pytest.raises(bench_brax.cli.BadInputError, match=r"p.pkl: brax's actor reads a state of shape \(1340,\)"):
+        bench_brax_eval.check_brax_inputs(pathlib.Path("p.pkl"), bad, benv)

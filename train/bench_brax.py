@@ -54,6 +54,7 @@ from heracles_jax import cli, networks, runlog
 from heracles_jax.motion import load_motions
 from train import tracker
 from train.ppo_math import PPOConfig
+from train.tracker_policies import POLICIES
 
 CURVE_KEYS = ("trainer", "env_steps", "episode_return", "episode_length", "episode_score", "wall_s")
 BRAX_PARAMS = "brax_params.pkl"
@@ -169,7 +170,7 @@ def run_brax(cfg: tracker.TrackerConfig, updates: int, epochs: int, num_eval_env
     install_device_put_replicated_shim()
     lib, _ = load_motions(list(cfg.motions) if cfg.motions else None)
     env = TrackingEnv(cfg.env, num_envs=cfg.ppo.num_envs)
-    benv = BraxTrackingEnv(env, env.make_params(lib))
+    benv = BraxTrackingEnv(env, env.make_params(lib), actor_keys=networks.actor_obs_keys(cfg.net.policy))
     per_update = cfg.ppo.num_envs * cfg.ppo.rollout_len
     rows: list[dict] = []
     epoch_points: list[tuple[int, float]] = []
@@ -250,7 +251,7 @@ def write_curves(out: pathlib.Path, rows: list[dict]) -> None:
 
 def bench_config(a: argparse.Namespace, device: str) -> tracker.TrackerConfig:
     preset = a.preset or ("smoke" if device == "cpu" else "gpu")
-    cfg = tracker.TrackerConfig.preset_config(preset, "ifsq")
+    cfg = tracker.TrackerConfig.preset_config(preset, a.policy)
     sampler = dataclasses.replace(cfg.sampler, eta=0.0) if a.ours_sampler == "uniform" else cfg.sampler
     return dataclasses.replace(
         cfg, seed=a.seed, motions=tuple(cli.portable_path(m) for m in a.motions), sampler=sampler,
@@ -281,6 +282,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--eval-envs", type=int, default=128, help="envs of brax's evaluator (its curve)")
     p.add_argument("--ours-sampler", choices=["adaptive", "uniform"], default="adaptive",
                    help="our PPO's start bins: the adaptive sampler (default) or uniform ones as brax's (η = 0)")
+    p.add_argument("--policy", choices=list(POLICIES), default="ifsq",
+                   help="our PPO's actor (train.tracker --policy); brax's MLP reads the same observation keys "
+                        "(mlp: both an MLP of the same widths on BM observations)")
     p.add_argument("--trainers", nargs="+", choices=["brax", "ours"], default=["brax"],
                    help="which to train, in this order (default brax); the others' rows in --out stay")
     p.add_argument("--replot", action="store_true", help="only write curve.png again from --out's curve.csv")
@@ -298,7 +302,7 @@ def main(argv: list[str] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     updates, epochs = budget(a.steps, a.envs * cfg.ppo.rollout_len)
     common = dict(impl=a.impl, envs=a.envs, preset=cfg.preset, device=device, rollout_len=cfg.ppo.rollout_len,
-                  ours_sampler=a.ours_sampler,
+                  ours_sampler=a.ours_sampler, policy=a.policy,
                   epochs=cfg.ppo.num_epochs, minibatches=cfg.ppo.num_minibatches, updates=updates)
     kept = [r for r in read_curve(out) if r["trainer"] not in a.trainers]
     runs = {"brax": lambda: run_brax(cfg, updates, epochs, min(a.envs, a.eval_envs), out,

@@ -26,10 +26,11 @@ from collections.abc import Callable
 from typing import Any
 
 import jax
+import numpy as np
 
 from envs.brax_env import BraxTrackingEnv, wrap_for_training
 from envs.tracking import TrackingEnv
-from heracles_jax import cli
+from heracles_jax import cli, networks
 from heracles_jax.motion import load_motions
 from train import tracker
 from train.bench_brax import BRAX_PARAMS, network_factory
@@ -70,6 +71,15 @@ def brax_make_policy(benv: BraxTrackingEnv, cfg: tracker.TrackerConfig) -> Calla
     nets = network_factory(cfg.net, cfg.ppo)(benv.observation_size, benv.action_size,
                                              running_statistics.normalize)
     return ppo_networks.make_inference_fn(nets)
+
+
+def check_brax_inputs(path: pathlib.Path, params: Any, benv: BraxTrackingEnv) -> None:
+    """brax's parameters must read the observation our run's actor reads (both trained with one --policy)."""
+    want = benv.observation_size["state"]
+    got = tuple(np.shape(params[0].mean["state"])) if hasattr(params[0], "mean") else None
+    if got != want:
+        raise cli.BadInputError(f"{path}: brax's actor reads a state of shape {got}, our run's actor keys "
+                                f"{benv.actor_keys} make {want} (train both with one --policy)")
 
 
 def evaluate(benv: BraxTrackingEnv, episode_length: int, make_policy: Callable, params: Any, deterministic: bool,
@@ -117,7 +127,8 @@ def main(argv: list[str] | None = None) -> None:
     env_cfg = dataclasses.replace(cfg.env, impl=a.impl)
     lib, _ = load_motions(a.motions if a.motions is not None else (list(cfg.motions) or None))
     env = TrackingEnv(env_cfg, num_envs=a.eval_envs)
-    benv = BraxTrackingEnv(env, env.make_params(lib))
+    benv = BraxTrackingEnv(env, env.make_params(lib), actor_keys=networks.actor_obs_keys(cfg.net.policy))
+    check_brax_inputs(brax_path, brax_params, benv)
     policies = {"brax": (brax_make_policy(benv, cfg), brax_params),
                 "ours": (ours_make_policy(benv, ours_fn), ours_params)}
     key, rows = jax.random.PRNGKey(a.seed), []
@@ -127,8 +138,9 @@ def main(argv: list[str] | None = None) -> None:
             rows.append(dict(trainer=trainer, actions=mode, **r))
             print(f"{trainer} PPO, {mode} actions: return {r['episode_return']:.2f} ± {r['return_std']:.2f}, "
                   f"length {r['episode_length']:.1f}, score {r['episode_score']:.3f} ({r['eval_s']:.0f} s)", flush=True)
-    meta = dict(eval_envs=a.eval_envs, impl=a.impl, seed=a.seed, episode_length=env_cfg.max_episode_steps,
-                device=jax.devices()[0].device_kind, brax_params=str(brax_path), ours_policy=str(ours_path))
+    meta = dict(policy=cfg.policy, eval_envs=a.eval_envs, impl=a.impl, seed=a.seed,
+                episode_length=env_cfg.max_episode_steps, device=jax.devices()[0].device_kind,
+                brax_params=str(brax_path), ours_policy=str(ours_path))
     (out / "shared_eval.json").write_text(json.dumps(dict(meta, rows=rows), indent=2))
     (out / "shared_eval.md").write_text(table(rows))
     print(table(rows), end="")
