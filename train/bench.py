@@ -131,7 +131,8 @@ def _sgd_roofline(cost: dict, sgd_s: float | None) -> dict:
     iteration, and the rate the timed sgd phase achieved: how far it is from the card's peak."""
     per_iter = cost["flops"] * cost["steps_per_iteration"]
     out = {"sgd_flops_per_sample_step": cost["flops"] / cost["samples"], "sgd_flops_per_iteration": per_iter,
-           "sgd_bytes_per_sample_step": cost["bytes_accessed"] / cost["samples"]}
+           "sgd_bytes_per_sample_step": cost["bytes_accessed"] / cost["samples"],
+           "sgd_flops_source": cost.get("flops_source", "lowered")}
     if sgd_s:
         out["sgd_tflops_per_s"] = per_iter / sgd_s / 1e12
     return out

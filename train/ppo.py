@@ -326,8 +326,10 @@ def _phase_fns(p: Parts, specs: TrainState, shard: Callable, env_params: Any) ->
         carry = (ts.actor_params, ts.critic_params, ts.actor_opt_state, ts.critic_opt_state, ts.lr_factor)
         lowered = step_j.lower(carry, mb)
         first = lambda c: c[0] if isinstance(c, (list, tuple)) else c  # noqa: E731
-        cost, compiled = first(lowered.cost_analysis()), first(lowered.compile().cost_analysis())
-        return {"flops": float(cost["flops"]), "bytes_accessed": float(compiled.get("bytes accessed", 0.0)),
+        cost, compiled = first(lowered.cost_analysis()), first(lowered.compile().cost_analysis()) or {}
+        source = "lowered" if cost else "compiled"  # jax on GPU may give no count before the backend's passes
+        return {"flops": float((cost or compiled).get("flops", float("nan"))), "flops_source": source,
+                "bytes_accessed": float(compiled.get("bytes accessed", 0.0)),
                 "samples": p.mb_size, "steps_per_iteration": p.cfg.num_epochs * p.cfg.num_minibatches}
 
     return {"rollout": lambda ts: roll_j(ts, env_params), "update": update_j, "advantages": adv_j,
