@@ -38,6 +38,20 @@ def test_sgd_cost_counts_forward_and_backward_of_both_nets(phase_fns):
     assert cost["steps_per_iteration"] == CFG.num_epochs * CFG.num_minibatches
     ratio = cost["flops"] / cost["samples"] / (6 * macs)
     assert 0.85 < ratio < 1.3, (ratio, cost, macs)
+    assert cost["flops_source"] == "lowered"
+
+
+def test_sgd_cost_falls_back_to_the_compiled_count(phase_fns, monkeypatch):
+    # jax on a GPU (H100, 2026-12-21) gives no cost analysis of the lowered program: the compiled program's
+    # count is used and flagged (it equals the lowered one on the CPU; on the GPU it misses cuBLAS GEMMs)
+    init_fn, _, phases = phase_fns
+    ts = init_fn(jax.random.PRNGKey(0))
+    want = phases["sgd_cost"](ts)["flops"]
+    monkeypatch.setattr(jax.stages.Lowered, "cost_analysis", lambda self: None)
+    cost = phases["sgd_cost"](ts)
+    assert cost["flops_source"] == "compiled"
+    assert cost["flops"] == pytest.approx(want, rel=0.05)
+    assert bench._sgd_roofline(cost, 0.1)["sgd_flops_source"] == "compiled"
 
 
 def test_phases_compose_to_one_iteration(phase_fns):
