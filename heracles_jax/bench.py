@@ -42,11 +42,12 @@ def randomized_model(mx, key: jax.Array, num_envs: int):
     return bm, axes
 
 
-def bench_raw(num_envs: int, impl: str, steps: int, dr: bool, seed: int = 0) -> dict:
-    """Raw physics: `steps` control steps (4 physics steps each) from the default pose, targets held."""
+def bench_raw(num_envs: int, impl: str, steps: int, dr: bool, seed: int = 0, graph_mode: str | None = None) -> dict:
+    """Raw physics: `steps` control steps (4 physics steps each) from the default pose, targets held;
+    `graph_mode` (warp only, sim.GRAPH_MODES) overrides mjx's CUDA-graph capture mode."""
     m = robot.load_mj_model()
     s = robot.robot_spec(m)
-    mx = sim.put_model(m, impl=impl)
+    mx = sim.put_model(m, impl=impl, graph_mode=graph_mode)
     q0 = jnp.asarray(s.default_qpos, jnp.float32)
     key = jax.random.PRNGKey(seed)
     qs = jnp.tile(q0, (num_envs, 1)).at[:, 7:].add(0.1 * jax.random.normal(key, (num_envs, robot.NUM_JOINTS)))
@@ -67,8 +68,9 @@ def bench_raw(num_envs: int, impl: str, steps: int, dr: bool, seed: int = 0) -> 
 
     first, best = _time(run, data, bm)
     rate = num_envs * steps / best
-    return dict(what="raw", impl=impl, envs=num_envs, dr=dr, control_steps_per_s=rate,
-                physics_steps_per_s=4 * rate, compile_s=first - best)
+    out = dict(what="raw", impl=impl, envs=num_envs, dr=dr, control_steps_per_s=rate,
+               physics_steps_per_s=4 * rate, compile_s=first - best)
+    return out if graph_mode is None else dict(out, graph_mode=graph_mode)
 
 
 def bench_generator(device: str, batch: int) -> None:

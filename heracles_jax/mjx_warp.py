@@ -54,3 +54,15 @@ def require_warp() -> None:
         return
     why = "; ".join(IMPORT_MESSAGES) or "mujoco.mjx could not load its warp backend"
     raise WarpUnavailableError(f"impl='warp' needs warp-lang ({why}): {INSTALL_HINT}")
+
+
+def graph_mode(name: str):
+    """warp's JaxCallableGraphMode member `name` (sim.GRAPH_MODES), as mjx.put_model takes it."""
+    require_warp()
+    from mujoco.mjx.warp import types as mjxw_types
+
+    mode = getattr(mjxw_types.GraphMode, name, None)
+    if mode is None:
+        raise ValueError(f"this warp-lang has no graph mode {name!r} (it has "
+                         f"{[m.name for m in mjxw_types.GraphMode]})")
+    return mode

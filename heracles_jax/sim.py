@@ -14,17 +14,27 @@ from mujoco import mjx
 from heracles_jax import mjx_warp, robot
 
 IMPLS = ("jax", "warp")
+# warp's JaxCallableGraphMode names (mujoco-mjx's put_model graph_mode): who captures the warp step's CUDA graph.
+# WARP (mjx's default on a GPU): warp, one graph per set of buffer addresses; WARP_STAGED: warp, inputs staged
+# into fixed buffers so that one capture serves every call; JAX: XLA's own command buffers; NONE: no graph.
+GRAPH_MODES = ("WARP", "WARP_STAGED", "WARP_STAGED_EX", "JAX", "NONE")
 
 
-def put_model(mj_model: mujoco.MjModel | None = None, impl: str = "jax") -> mjx.Model:
-    """Put the (scene) model on the device for `impl` ('jax' or 'warp')."""
+def put_model(mj_model: mujoco.MjModel | None = None, impl: str = "jax", graph_mode: str | None = None) -> mjx.Model:
+    """Put the (scene) model on the device for `impl` ('jax' or 'warp'); `graph_mode` (warp only, a GRAPH_MODES
+    name) overrides mjx's CUDA-graph capture mode."""
     if impl not in IMPLS:
         raise ValueError(f"unknown MJX impl {impl!r}; choose one of {IMPLS}")
+    if graph_mode is not None and (impl != "warp" or graph_mode not in GRAPH_MODES):
+        raise ValueError(f"graph_mode={graph_mode!r} needs impl='warp' (got {impl!r}) and one of {GRAPH_MODES}")
     if mj_model is None:
         mj_model = robot.load_mj_model()
+    kw = {}
     if impl == "warp":
         mjx_warp.require_warp()  # one clear error when warp-lang is absent
-    mx = mjx.put_model(mj_model, impl=impl)
+        if graph_mode is not None:
+            kw["graph_mode"] = mjx_warp.graph_mode(graph_mode)
+    mx = mjx.put_model(mj_model, impl=impl, **kw)
     if impl == "warp":
         # The solver runs a deliberately small, measured iteration budget (robot.py options): its
         # "iterations limit reached" printf would fire per world per step. Keep every other overflow warning

@@ -147,8 +147,9 @@ for stage in ${STAGES:-tracker}; do
   case $stage in
     bench-warp|bench-jax)
       impl=${stage#bench-}
+      # BENCH_GRAPH_MODES (warp): also the raw line under these CUDA-graph capture modes, e.g. "WARP WARP_STAGED"
       timeout $(( $(left) - 30 )) python3 -m train.bench --envs ${ENVS:-4096 16384} --impl "$impl" \
-        --what raw env --steps 20 > "$R/bench-$impl.log" 2>&1
+        --what raw env --steps 20 ${BENCH_GRAPH_MODES:+--graph-modes $BENCH_GRAPH_MODES} > "$R/bench-$impl.log" 2>&1
       grep '^{' "$R/bench-$impl.log" | tee -a "$R/bench.jsonl" ;;
     bench-train)
       # raw + env + the training phase split (float32, TF32 encoder; BENCH_DTYPES=bfloat16 adds the bf16 heads'

@@ -111,6 +111,19 @@ def test_bench_cli_warp_without_warp():
     _one_error_line(proc, "impl='warp' needs warp-lang")
 
 
+def test_graph_mode_needs_warp_and_a_known_name(capsys):
+    # make bench --graph-modes (issue #13: is the warp step's CUDA graph captured once?) is for impl='warp' only
+    from heracles_jax import sim
+    from train import bench
+
+    for impl, mode in (("jax", "WARP_STAGED"), ("warp", "STAGED")):
+        with pytest.raises(ValueError, match="needs impl='warp'.*one of"):
+            sim.put_model(impl=impl, graph_mode=mode)
+    with pytest.raises(SystemExit) as e:
+        bench.main(["--graph-modes", "WARP_STAGED"])  # --impl jax (the default)
+    assert e.value.code == 2 and "--graph-modes needs --impl warp" in capsys.readouterr().err
+
+
 def test_sim2sim_skips_missing_checkpoint_folders(tmp_path):
     """Issue #14: the README's table command names every baseline folder; one not trained yet is skipped
     with a note, a missing file stays an error, and nothing left is an error."""

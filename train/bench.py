@@ -35,7 +35,7 @@ from typing import Any
 import jax
 
 from heracles_jax import bench as raw_bench
-from heracles_jax import cli
+from heracles_jax import cli, sim
 from train import profile_summary, tracker, tracker_args
 
 
@@ -186,7 +186,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--profile", default=None, metavar="DIR", help="trace the update phase into DIR (docstring)")
     p.add_argument("--motions", nargs="*", default=(), help="motion cache of the training line (default synthetic)")
     p.add_argument("--generator-batch", type=int, default=256, help="batch of the batched-replan benchmark")
+    p.add_argument("--graph-modes", nargs="+", default=[], choices=sim.GRAPH_MODES,
+                   help="warp only: also the raw line under each of these CUDA-graph capture modes (ratio to mjx's "
+                        "default mode; WARP_STAGED captures once for every call)")
     a = p.parse_args(argv)
+    if a.graph_modes and ("warp" not in a.impl or "raw" not in a.what):
+        p.error("--graph-modes needs --impl warp and --what raw")
     device = jax.devices()[0].device_kind
     preset = a.preset or ("smoke" if device == "cpu" else "gpu")
     for impl in a.impl:
@@ -195,6 +200,10 @@ def main(argv: list[str] | None = None) -> None:
             if "raw" in a.what or "env" in a.what:
                 raw = raw_bench.bench_raw(n, impl, a.steps, a.dr)
                 print(json.dumps({**raw, "device": device}), flush=True)
+            for gm in a.graph_modes if impl == "warp" else []:
+                r = raw_bench.bench_raw(n, impl, a.steps, a.dr, graph_mode=gm)
+                r["ratio_to_default_mode"] = r["control_steps_per_s"] / raw["control_steps_per_s"]
+                print(json.dumps({**r, "device": device}), flush=True)
             if "env" in a.what:
                 from envs.bench import bench_env
 
