@@ -72,7 +72,6 @@ class TerminationConfig:
                              f"only relaxes), got {self.low_ref_z}, {self.low_ref_scale}")
 
 
-
 def parse_low_termination(spec: str) -> tuple[float, float]:
     """(low_ref_z, low_ref_scale) from 'Z,SCALE' (the --low-termination option of train.tracker and the
     probes), range-checked as TerminationConfig checks them; ValueError otherwise."""
@@ -82,6 +81,7 @@ def parse_low_termination(spec: str) -> tuple[float, float]:
         raise ValueError(f"expected Z,SCALE ({e})") from e
     TerminationConfig(low_ref_z=z, low_ref_scale=scale)  # raises on a value out of range
     return z, scale
+
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
