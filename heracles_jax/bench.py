@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from heracles_jax import cli, robot, sim
 
@@ -42,12 +43,16 @@ def randomized_model(mx, key: jax.Array, num_envs: int):
     return bm, axes
 
 
-def bench_raw(num_envs: int, impl: str, steps: int, dr: bool, seed: int = 0, graph_mode: str | None = None) -> dict:
-    """Raw physics: `steps` control steps (4 physics steps each) from the default pose, targets held;
-    `graph_mode` (warp only, sim.GRAPH_MODES) overrides mjx's CUDA-graph capture mode."""
+def bench_raw(num_envs: int, impl: str, steps: int, dr: bool, seed: int = 0, graph_mode: str | None = None,
+              warp_options: dict | None = None, final_qpos: bool = False) -> dict | tuple[dict, np.ndarray]:
+    """Raw physics: `steps` control steps (4 physics steps each) from the default pose (joints perturbed by
+    0.1 rad), targets held; `graph_mode` / `warp_options` (warp only, `sim.put_model`) override mjx's
+    CUDA-graph capture mode or MJX-warp options. The line also checks the physics: the root heights after the
+    timed steps (the robots stand, ~0.75 m; a lost floor contact shows as a low minimum). With `final_qpos`
+    it returns (line, the envs' final qpos) so that a caller can compare two settings from the same states."""
     m = robot.load_mj_model()
     s = robot.robot_spec(m)
-    mx = sim.put_model(m, impl=impl, graph_mode=graph_mode)
+    mx = sim.put_model(m, impl=impl, graph_mode=graph_mode, warp_options=warp_options)
     q0 = jnp.asarray(s.default_qpos, jnp.float32)
     key = jax.random.PRNGKey(seed)
     qs = jnp.tile(q0, (num_envs, 1)).at[:, 7:].add(0.1 * jax.random.normal(key, (num_envs, robot.NUM_JOINTS)))
@@ -67,10 +72,16 @@ def bench_raw(num_envs: int, impl: str, steps: int, dr: bool, seed: int = 0, gra
         return jax.vmap(one, in_axes=(axes, 0, 0))(bm, d, ctrl)
 
     first, best = _time(run, data, bm)
+    qpos = np.asarray(run(data, bm).qpos)
     rate = num_envs * steps / best
     out = dict(what="raw", impl=impl, envs=num_envs, dr=dr, control_steps_per_s=rate,
-               physics_steps_per_s=4 * rate, compile_s=first - best)
-    return out if graph_mode is None else dict(out, graph_mode=graph_mode)
+               physics_steps_per_s=4 * rate, compile_s=first - best,
+               root_z_mean=float(qpos[:, 2].mean()), root_z_min=float(qpos[:, 2].min()))
+    if graph_mode is not None:
+        out["graph_mode"] = graph_mode
+    if warp_options:
+        out["warp_options"] = dict(warp_options)
+    return (out, qpos) if final_qpos else out
 
 
 def bench_generator(device: str, batch: int) -> None:

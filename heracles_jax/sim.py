@@ -6,9 +6,14 @@ targets held, i.e. PD at 200 Hz inside MuJoCo's actuator model.
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from mujoco import mjx
 
 from heracles_jax import mjx_warp, robot
@@ -20,13 +25,17 @@ IMPLS = ("jax", "warp")
 GRAPH_MODES = ("WARP", "WARP_STAGED", "WARP_STAGED_EX", "JAX", "NONE")
 
 
-def put_model(mj_model: mujoco.MjModel | None = None, impl: str = "jax", graph_mode: str | None = None) -> mjx.Model:
+def put_model(mj_model: mujoco.MjModel | None = None, impl: str = "jax", graph_mode: str | None = None,
+              warp_options: Mapping[str, Any] | None = None) -> mjx.Model:
     """Put the (scene) model on the device for `impl` ('jax' or 'warp'); `graph_mode` (warp only, a GRAPH_MODES
-    name) overrides mjx's CUDA-graph capture mode."""
+    name) overrides mjx's CUDA-graph capture mode; `warp_options` (warp only) sets fields of MJX-warp's private
+    options (`mx.opt._impl`), e.g. {"run_qacc_smooth": False} of mujoco-mjx 4.1 (`set_warp_options`)."""
     if impl not in IMPLS:
         raise ValueError(f"unknown MJX impl {impl!r}; choose one of {IMPLS}")
     if graph_mode is not None and (impl != "warp" or graph_mode not in GRAPH_MODES):
         raise ValueError(f"graph_mode={graph_mode!r} needs impl='warp' (got {impl!r}) and one of {GRAPH_MODES}")
+    if warp_options and impl != "warp":
+        raise ValueError(f"warp_options {dict(warp_options)} need impl='warp' (got {impl!r})")
     if mj_model is None:
         mj_model = robot.load_mj_model()
     kw = {}
@@ -43,7 +52,32 @@ def put_model(mj_model: mujoco.MjModel | None = None, impl: str = "jax", graph_m
 
         quiet = mx.opt._impl.warn_overflow & ~(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
         mx = mx.replace(opt=mx.opt.replace(_impl=mx.opt._impl.replace(warn_overflow=int(quiet))))
+    if warp_options:
+        mx = mx.replace(opt=mx.opt.replace(_impl=set_warp_options(mx.opt._impl, warp_options)))
     return mx
+
+
+def set_warp_options(opt_impl: Any, options: Mapping[str, Any]) -> Any:
+    """`opt_impl` (MJX-warp's private options, a dataclass pytree) with `options` set. Each name must be one of
+    its fields (this mujoco-mjx's names are listed in the error otherwise), each value a Python scalar of the
+    field's kind: a bool for a flag, an int for an integer, a number for a float (an array field keeps its
+    dtype and shape)."""
+    fields = {f.name: getattr(opt_impl, f.name) for f in dataclasses.fields(opt_impl)}
+    changes = {}
+    for name, value in options.items():
+        if name not in fields:
+            raise ValueError(f"this mujoco-mjx ({mujoco.__version__}) has no warp option {name!r}; it has "
+                             f"{sorted(fields)}")
+        cur = fields[name]
+        kind = np.asarray(cur).dtype.kind  # 'b' flag, 'i'/'u' integer, 'f' float
+        if kind == "b":
+            ok = isinstance(value, bool)
+        else:
+            ok = not isinstance(value, bool) and isinstance(value, int if kind in "iu" else (int, float))
+        if kind not in "biuf" or not ok:
+            raise ValueError(f"warp option {name}={value!r}: expected a value of the kind of its current {cur!r}")
+        changes[name] = jnp.full(jnp.shape(cur), value, cur.dtype) if hasattr(cur, "dtype") else type(cur)(value)
+    return opt_impl.replace(**changes)
 
 
 # MJX-warp pools the contacts of all worlds (envs) of a batch in one buffer of `naconmax` entries, sized when

@@ -35,7 +35,8 @@
 #   MJ41_IMPL  bench-mj41 (issue #13): raw + env rates under the pinned mujoco 3.17 and under the wheels carried
 #              in .whl41/ (mujoco, mujoco-core, mujoco-mjx 4.1, trimesh and pytest), in separate processes on
 #              the same card (MJ41_ORDER, default "3.17 4.1"; ENVS sizes), then the model tests under 4.1; impl jax (default) or warp (warp-lang 1.19 must be
-#              in .whl41/ or copied to /tmp/warp119_part_*)
+#              in .whl41/ or copied to /tmp/warp119_part_*: three copy calls, carry .warp119_N, cp .warp119_N/* /tmp/);
+#              MJ41_WARP_OPTIONS (4.1, warp): also the raw line with these options, e.g. run_qacc_smooth=False
 #   SCHEDULES  the schedule stage's from-scratch runs (name=FLAGS;...), one after the other (see the stage)
 #   BASELINES  the baseline stage's policies (Tab. 4: mlp transformer vqvae ifsq_bm ifsq_h), trained from scratch
 #              side by side into $HJ/tracker_<name> for BASE_ITERS iterations (default 643 = 253 M steps) or the
@@ -132,13 +133,14 @@ mj41() {  # $1: seconds. Today's pin vs mujoco 4.1 (see MJ41_IMPL above), one JS
   t0=$(date +%s)
   for v in ${MJ41_ORDER:-3.17 4.1}; do
     pp=/tmp/site:$PWD; [ "$v" = 4.1 ] && pp=/tmp/site41:$PWD  # not /tmp/site: its mujoco 3.17 would join the namespace
+    wo=(); [ "$v" = 4.1 ] && [ -n "${MJ41_WARP_OPTIONS:-}" ] && wo=(--warp-options $MJ41_WARP_OPTIONS)
     PYTHONPATH=$pp timeout $(( $1 / 3 )) python3 -m train.bench --envs ${ENVS:-4096 16384} \
-      --impl "${MJ41_IMPL:-jax}" --what raw env --steps 20 > "$R/bench-mj$v.log" 2>&1
+      --impl "${MJ41_IMPL:-jax}" --what raw env --steps 20 "${wo[@]+"${wo[@]}"}" > "$R/bench-mj$v.log" 2>&1
     PYTHONPATH=$pp python3 -c "import mujoco; print('mujoco', mujoco.__version__)" >> "$R/bench-mj$v.log"
     grep '^{' "$R/bench-mj$v.log" | sed "s/^{/{\"mujoco\": \"$v\", /" | tee -a "$R/bench.jsonl"
   done
   PYTHONPATH=/tmp/site41:$PWD timeout $(( $1 - ($(date +%s) - t0) - 10 )) python3 -m pytest -q -p no:cacheprovider \
-    tests/test_robot.py tests/test_env.py tests/test_eval_parity.py > "$R/tests-mj4.1.log" 2>&1
+    tests/test_robot.py tests/test_env.py tests/test_eval_parity.py tests/test_warp.py > "$R/tests-mj4.1.log" 2>&1
   echo "model tests under 4.1: rc=$?"; tail -n 3 "$R/tests-mj4.1.log"
 }
 trap pack EXIT

@@ -5,6 +5,8 @@ import pathlib
 import subprocess
 import sys
 
+import jax
+import jax.numpy as jnp
 import pytest
 
 from heracles_jax import cli, mjx_warp
@@ -122,6 +124,39 @@ def test_graph_mode_needs_warp_and_a_known_name(capsys):
     with pytest.raises(SystemExit) as e:
         bench.main(["--graph-modes", "WARP_STAGED"])  # --impl jax (the default)
     assert e.value.code == 2 and "--graph-modes needs --impl warp" in capsys.readouterr().err
+
+
+def test_warp_options_set_known_fields_of_their_kind_and_refuse_the_rest(capsys):
+    # make bench --warp-options (issue #13: mujoco-mjx 4.1's run_qacc_smooth=False, one measured try). The
+    # setter works on MJX-warp's private options, a dataclass pytree; here a stand-in with its field kinds.
+    import flax.struct
+
+    from heracles_jax import sim
+    from train import bench
+
+    @flax.struct.dataclass
+    class Opt:
+        run_qacc_smooth: bool = flax.struct.field(pytree_node=False, default=True)
+        iterations: int = flax.struct.field(pytree_node=False, default=3)
+        tolerance: jax.Array = flax.struct.field(default_factory=lambda: jnp.full((), 1e-8, jnp.float32))
+
+    o = sim.set_warp_options(Opt(), {"run_qacc_smooth": False, "iterations": 5, "tolerance": 1e-6})
+    assert o.run_qacc_smooth is False and o.iterations == 5
+    assert o.tolerance.dtype == jnp.float32 and o.tolerance.shape == () and float(o.tolerance) == pytest.approx(1e-6)
+    names = r"\['iterations', 'run_qacc_smooth', 'tolerance'\]"
+    with pytest.raises(ValueError, match=r"no warp option 'run_qacc'.*" + names):
+        sim.set_warp_options(Opt(), {"run_qacc": False})
+    for name, bad in (("run_qacc_smooth", 0), ("iterations", 2.5), ("iterations", True), ("tolerance", False)):
+        with pytest.raises(ValueError, match=f"warp option {name}="):
+            sim.set_warp_options(Opt(), {name: bad})
+    with pytest.raises(ValueError, match="need impl='warp'"):
+        sim.put_model(impl="jax", warp_options={"run_qacc_smooth": False})
+    assert bench.parse_warp_option("run_qacc_smooth=False") == ("run_qacc_smooth", False)
+    for argv, msg in ((["--warp-options", "run_qacc_smooth=False"], "--warp-options needs --impl warp"),
+                      (["--impl", "warp", "--warp-options", "run_qacc_smooth=maybe"], "expected NAME=VALUE")):
+        with pytest.raises(SystemExit) as e:
+            bench.main(argv)
+        assert e.value.code == 2 and msg in capsys.readouterr().err
 
 
 def test_sim2sim_skips_missing_checkpoint_folders(tmp_path):

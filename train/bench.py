@@ -24,6 +24,7 @@ copy) from `train.profile_summary`, which also writes DIR/.../profile_summary.js
 from __future__ import annotations
 
 import argparse
+import ast
 import dataclasses
 import json
 import pathlib
@@ -33,6 +34,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
+import numpy as np
 
 from heracles_jax import bench as raw_bench
 from heracles_jax import cli, sim
@@ -73,6 +75,38 @@ def parse_schedule(text: str) -> tuple[int, int] | None:
     except ValueError as e:
         raise argparse.ArgumentTypeError(f"{text!r}: {e} (expected EPOCHS,MINIBATCHES, e.g. 2,4, "
                                          "or 'preset')") from None
+
+
+def parse_warp_option(text: str) -> tuple[str, bool | int | float]:
+    """--warp-options' NAME=VALUE (VALUE a Python literal: True, False, a number) as a pair."""
+    name, sep, value = text.partition("=")
+    try:
+        parsed = ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        parsed = None
+    if not sep or not name or not isinstance(parsed, (bool, int, float)):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=VALUE with VALUE True, False or a number, "
+                                         "e.g. run_qacc_smooth=False")
+    return name, parsed
+
+
+def _raw_lines(n: int, impl: str, a: argparse.Namespace, device: str) -> dict:
+    """The raw line, then one per --graph-modes entry and one with --warp-options (each with its ratio to the
+    default and, for the options, how far the envs' final qpos moved from the default run's); the raw line."""
+    opts = dict(a.warp_options) if impl == "warp" else {}
+    raw = raw_bench.bench_raw(n, impl, a.steps, a.dr, final_qpos=bool(opts))
+    raw, q_default = raw if opts else (raw, None)
+    print(json.dumps({**raw, "device": device}), flush=True)
+    for gm in a.graph_modes if impl == "warp" else []:
+        r = raw_bench.bench_raw(n, impl, a.steps, a.dr, graph_mode=gm)
+        r["ratio_to_default_mode"] = r["control_steps_per_s"] / raw["control_steps_per_s"]
+        print(json.dumps({**r, "device": device}), flush=True)
+    if opts:
+        r, q = raw_bench.bench_raw(n, impl, a.steps, a.dr, warp_options=opts, final_qpos=True)
+        r["ratio_to_default_options"] = r["control_steps_per_s"] / raw["control_steps_per_s"]
+        r["max_abs_dqpos_vs_default"] = float(np.max(np.abs(q - q_default)))
+        print(json.dumps({**r, "device": device}), flush=True)
+    return raw
 
 
 def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "float32", iterations: int = 5,
@@ -189,21 +223,21 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--graph-modes", nargs="+", default=[], choices=sim.GRAPH_MODES,
                    help="warp only: also the raw line under each of these CUDA-graph capture modes (ratio to mjx's "
                         "default mode; WARP_STAGED captures once for every call)")
+    p.add_argument("--warp-options", nargs="+", type=parse_warp_option, default=[], metavar="NAME=VALUE",
+                   help="warp only: also the raw line with these MJX-warp options set (sim.put_model), e.g. "
+                        "run_qacc_smooth=False of mujoco-mjx 4.1, with its ratio to the default and its physics "
+                        "drift from the default run")
     a = p.parse_args(argv)
-    if a.graph_modes and ("warp" not in a.impl or "raw" not in a.what):
-        p.error("--graph-modes needs --impl warp and --what raw")
+    for flag, val in (("--graph-modes", a.graph_modes), ("--warp-options", a.warp_options)):
+        if val and ("warp" not in a.impl or "raw" not in a.what):
+            p.error(f"{flag} needs --impl warp and --what raw")
     device = jax.devices()[0].device_kind
     preset = a.preset or ("smoke" if device == "cpu" else "gpu")
     for impl in a.impl:
         for n in a.envs:
             raw, env_rate = None, None
             if "raw" in a.what or "env" in a.what:
-                raw = raw_bench.bench_raw(n, impl, a.steps, a.dr)
-                print(json.dumps({**raw, "device": device}), flush=True)
-            for gm in a.graph_modes if impl == "warp" else []:
-                r = raw_bench.bench_raw(n, impl, a.steps, a.dr, graph_mode=gm)
-                r["ratio_to_default_mode"] = r["control_steps_per_s"] / raw["control_steps_per_s"]
-                print(json.dumps({**r, "device": device}), flush=True)
+                raw = _raw_lines(n, impl, a, device)
             if "env" in a.what:
                 from envs.bench import bench_env
 
