@@ -18,17 +18,17 @@ import numpy as np
 from heracles_jax import cli, robot, sim
 
 
-def _time(fn: Callable, *args, repeats: int = 3) -> tuple[float, float]:
-    """(compile+first-run seconds, best steady-state seconds) of a jitted fn."""
+def _time(fn: Callable, *args, repeats: int = 3) -> tuple[float, float, object]:
+    """(compile+first-run seconds, best steady-state seconds, the first call's output) of a jitted fn."""
     t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
+    result = jax.block_until_ready(fn(*args))
     first = time.perf_counter() - t0
     best = float("inf")
     for _ in range(repeats):
         t0 = time.perf_counter()
         jax.block_until_ready(fn(*args))
         best = min(best, time.perf_counter() - t0)
-    return first, best
+    return first, best, result
 
 
 def randomized_model(mx, key: jax.Array, num_envs: int):
@@ -43,13 +43,18 @@ def randomized_model(mx, key: jax.Array, num_envs: int):
     return bm, axes
 
 
-def bench_raw(num_envs: int, impl: str, steps: int, dr: bool, seed: int = 0, graph_mode: str | None = None,
-              warp_options: dict | None = None, final_qpos: bool = False) -> dict | tuple[dict, np.ndarray]:
+def bench_raw(num_envs: int, impl: str, steps: int, dr: bool, seed: int = 0, graph_mode: str | None = None) -> dict:
+    """Raw physics: the line of `raw_run` (its docstring)."""
+    return raw_run(num_envs, impl, steps, dr, seed, graph_mode)[0]
+
+
+def raw_run(num_envs: int, impl: str, steps: int, dr: bool, seed: int = 0, graph_mode: str | None = None,
+            warp_options: dict | None = None) -> tuple[dict, np.ndarray]:
     """Raw physics: `steps` control steps (4 physics steps each) from the default pose (joints perturbed by
     0.1 rad), targets held; `graph_mode` / `warp_options` (warp only, `sim.put_model`) override mjx's
     CUDA-graph capture mode or MJX-warp options. The line also checks the physics: the root heights after the
-    timed steps (the robots stand, ~0.75 m; a lost floor contact shows as a low minimum). With `final_qpos`
-    it returns (line, the envs' final qpos) so that a caller can compare two settings from the same states."""
+    steps (the robots stand, ~0.73 m; a lost floor contact shows as a low minimum). Returns (line, the envs'
+    final qpos), so that a caller can compare two settings from the same states."""
     m = robot.load_mj_model()
     s = robot.robot_spec(m)
     mx = sim.put_model(m, impl=impl, graph_mode=graph_mode, warp_options=warp_options)
@@ -71,8 +76,8 @@ def bench_raw(num_envs: int, impl: str, steps: int, dr: bool, seed: int = 0, gra
 
         return jax.vmap(one, in_axes=(axes, 0, 0))(bm, d, ctrl)
 
-    first, best = _time(run, data, bm)
-    qpos = np.asarray(run(data, bm).qpos)
+    first, best, final = _time(run, data, bm)
+    qpos = np.asarray(final.qpos)
     rate = num_envs * steps / best
     out = dict(what="raw", impl=impl, envs=num_envs, dr=dr, control_steps_per_s=rate,
                physics_steps_per_s=4 * rate, compile_s=first - best,
@@ -81,7 +86,7 @@ def bench_raw(num_envs: int, impl: str, steps: int, dr: bool, seed: int = 0, gra
         out["graph_mode"] = graph_mode
     if warp_options:
         out["warp_options"] = dict(warp_options)
-    return (out, qpos) if final_qpos else out
+    return out, qpos
 
 
 def bench_generator(device: str, batch: int) -> None:

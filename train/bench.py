@@ -94,15 +94,14 @@ def _raw_lines(n: int, impl: str, a: argparse.Namespace, device: str) -> dict:
     """The raw line, then one per --graph-modes entry and one with --warp-options (each with its ratio to the
     default and, for the options, how far the envs' final qpos moved from the default run's); the raw line."""
     opts = dict(a.warp_options) if impl == "warp" else {}
-    raw = raw_bench.bench_raw(n, impl, a.steps, a.dr, final_qpos=bool(opts))
-    raw, q_default = raw if opts else (raw, None)
+    raw, q_default = raw_bench.raw_run(n, impl, a.steps, a.dr)
     print(json.dumps({**raw, "device": device}), flush=True)
     for gm in a.graph_modes if impl == "warp" else []:
         r = raw_bench.bench_raw(n, impl, a.steps, a.dr, graph_mode=gm)
         r["ratio_to_default_mode"] = r["control_steps_per_s"] / raw["control_steps_per_s"]
         print(json.dumps({**r, "device": device}), flush=True)
     if opts:
-        r, q = raw_bench.bench_raw(n, impl, a.steps, a.dr, warp_options=opts, final_qpos=True)
+        r, q = raw_bench.raw_run(n, impl, a.steps, a.dr, warp_options=opts)
         r["ratio_to_default_options"] = r["control_steps_per_s"] / raw["control_steps_per_s"]
         r["max_abs_dqpos_vs_default"] = float(np.max(np.abs(q - q_default)))
         print(json.dumps({**r, "device": device}), flush=True)
