@@ -90,3 +90,16 @@ def test_bench_ppo_schedule_flag():
     assert (base.ppo.num_epochs, base.ppo.num_minibatches) == (5, 4)  # the paper's schedule stays the preset
     assert dataclasses.replace(fast, ppo=base.ppo) == base
     assert bench.profile_name(fast, "bfloat16", "default") == "bfloat16_default_e2m8"
+
+
+def test_bench_policy_flag_times_the_named_tracker_policy():
+    # make bench --policy: a training line of each Tab. 4 policy, with its own observations and actor
+    mlp = bench.train_config(64, "jax", "gpu", "float32", policy="mlp")
+    assert (mlp.policy, mlp.env.bm_obs, mlp.env.height_obs, mlp.net.policy) == ("mlp", True, False, "mlp")
+    ifsq_h = bench.train_config(64, "jax", "gpu", "float32", policy="ifsq_h")
+    assert (ifsq_h.env.bm_obs, ifsq_h.env.height_obs, ifsq_h.net.policy) == (False, True, "ifsq")
+    assert bench.profile_name(mlp, "float32", "default") == "mlp_float32_default_e5m4"
+    assert bench.profile_name(bench.train_config(64, "jax", "gpu", "float32"), "float32", "default") == \
+        "float32_default_e5m4"
+    with pytest.raises(SystemExit):
+        bench.main(["--what", "train", "--policy", "lstm"])

@@ -6,6 +6,7 @@ impl, measured in the same process; the training line also gives its ratio to th
   python -m train.bench --envs 16384 --impl warp --what raw env train  # the GPU table
   python -m train.bench --envs 16384 --impl warp --what train --dtype float32 bfloat16
   python -m train.bench --envs 16384 --impl warp --what train --ppo-schedule preset 2,4   # a faster update
+  python -m train.bench --envs 16384 --impl warp --what train --policy ifsq mlp transformer  # Tab. 4 policies
 
 Training phases (`phase_s`, seconds per iteration, each a separately jitted program timed to completion):
 rollout (rollout_len env steps with policy and value inference), advantages (GAE, advantage and observation
@@ -39,6 +40,7 @@ import numpy as np
 from heracles_jax import bench as raw_bench
 from heracles_jax import cli, sim
 from train import profile_summary, tracker, tracker_args
+from train.tracker_policies import POLICIES
 
 
 def _best(fn: Callable[[], Any], repeats: int) -> float:
@@ -54,10 +56,10 @@ def _best(fn: Callable[[], Any], repeats: int) -> float:
 
 def train_config(num_envs: int, impl: str, preset: str, dtype: str, motions: Sequence[str] = (),
                  encoder_precision: str = "default",
-                 schedule: tuple[int, int] | None = None) -> tracker.TrackerConfig:
-    """The preset's tracker config at this batch, impl and dtype; `schedule` = (epochs, minibatches) replaces
-    the preset's PPO schedule (train.tracker --ppo-schedule)."""
-    cfg = tracker.TrackerConfig.preset_config(preset, "ifsq")
+                 schedule: tuple[int, int] | None = None, policy: str = "ifsq") -> tracker.TrackerConfig:
+    """The preset's tracker config of `policy` (train.tracker --policy) at this batch, impl and dtype;
+    `schedule` = (epochs, minibatches) replaces the preset's PPO schedule (train.tracker --ppo-schedule)."""
+    cfg = tracker.TrackerConfig.preset_config(preset, policy)
     net = dataclasses.replace(cfg.net, dtype=dtype, encoder_precision=encoder_precision)
     ppo = dataclasses.replace(cfg.ppo, num_envs=num_envs)
     if schedule is not None:
@@ -111,11 +113,12 @@ def _raw_lines(n: int, impl: str, a: argparse.Namespace, device: str) -> dict:
 def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "float32", iterations: int = 5,
                 motions: Sequence[str] = (), log_every: int = 10, phases: bool = True,
                 encoder_precision: str = "default", init_policy: str | None = None,
-                profile: str | None = None, schedule: tuple[int, int] | None = None) -> dict:
+                profile: str | None = None, schedule: tuple[int, int] | None = None,
+                policy: str = "ifsq") -> dict:
     """Env steps/s of the fused PPO iteration and the seconds of each phase (module docstring).
     `init_policy` (a run folder with policy.msgpack) starts from a trained actor, where the first-minibatch
     KL (rollout vs update forward pass of the same params) is worth reading."""
-    cfg = train_config(num_envs, impl, preset, dtype, motions, encoder_precision, schedule)
+    cfg = train_config(num_envs, impl, preset, dtype, motions, encoder_precision, schedule, policy)
     env, _, init_fn, iteration_fn, actor, _, *phase_fns = tracker.build(cfg, phases=phases)
     usage = tracker.code_usage_fn(actor, cfg)
     if init_policy:
@@ -143,7 +146,7 @@ def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "flo
         sub = profile_name(cfg, dtype, encoder_precision)
         sgd["sgd_profile"] = _profile_update(phase_fns[0], ts, pathlib.Path(profile) / sub)
     steps = cfg.ppo.num_envs * cfg.ppo.rollout_len
-    return dict(what="train", impl=impl, envs=num_envs, preset=preset, dtype=dtype,
+    return dict(what="train", impl=impl, envs=num_envs, preset=preset, policy=policy, dtype=dtype,
                 encoder_precision=encoder_precision, init_policy=init_policy,
                 kl_first_minibatch=float(m["kl/first_minibatch"]), kl=float(m["kl"]),
                 clip_fraction_first_minibatch=float(m["clip_fraction/first_minibatch"]),
@@ -156,7 +159,8 @@ def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "flo
 
 def profile_name(cfg: tracker.TrackerConfig, dtype: str, encoder_precision: str) -> str:
     """The --profile subfolder of one training line: dtype, encoder precision and PPO schedule."""
-    return f"{dtype}_{encoder_precision}_e{cfg.ppo.num_epochs}m{cfg.ppo.num_minibatches}"
+    tag = "" if cfg.policy == "ifsq" else f"{cfg.policy}_"
+    return f"{tag}{dtype}_{encoder_precision}_e{cfg.ppo.num_epochs}m{cfg.ppo.num_minibatches}"
 
 
 def _sgd_roofline(cost: dict, sgd_s: float | None) -> dict:
@@ -215,6 +219,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--ppo-schedule", nargs="+", type=parse_schedule, default=[None], metavar="E,M",
                    help="PPO schedules of the training line: EPOCHS,MINIBATCHES or 'preset' (default)")
     p.add_argument("--encoder-precision", nargs="+", default=["default"], choices=["highest", "default"])
+    p.add_argument("--policy", nargs="+", default=["ifsq"], choices=list(POLICIES),
+                   help="training lines of these tracker policies (train.tracker --policy; Tab. 4)")
     p.add_argument("--init-policy", default=None, metavar="DIR", help="start from DIR/policy.msgpack")
     p.add_argument("--profile", default=None, metavar="DIR", help="trace the update phase into DIR (docstring)")
     p.add_argument("--motions", nargs="*", default=(), help="motion cache of the training line (default synthetic)")
@@ -244,11 +250,12 @@ def main(argv: list[str] | None = None) -> None:
                 env_rate = r["control_steps_per_s"]
                 r["ratio_to_raw"] = env_rate / raw["control_steps_per_s"]
                 print(json.dumps({**r, "device": device}), flush=True)
-            combos = [(d, e, s) for s in a.ppo_schedule for d in a.dtype for e in a.encoder_precision]
-            for dtype, enc, sched in combos if "train" in a.what else []:
+            combos = [(pol, d, e, s) for pol in a.policy for s in a.ppo_schedule for d in a.dtype
+                      for e in a.encoder_precision]
+            for pol, dtype, enc, sched in combos if "train" in a.what else []:
                 r = bench_train(n, impl, preset, dtype, a.iterations, a.motions, phases=not a.no_phases,
                                 encoder_precision=enc, init_policy=a.init_policy, profile=a.profile,
-                                schedule=sched)
+                                schedule=sched, policy=pol)
                 if raw is not None:
                     r["ratio_to_raw"] = r["env_steps_per_s"] / raw["control_steps_per_s"]
                 if env_rate is not None:
