@@ -7,6 +7,9 @@
 #                                       (17 MB) can travel (64.4 of the 67.1 MB)
 #   scripts/gpu_park.sh campaign        the 253 M policy, checkpoints/tab6_cpu's weights, docs/results (the learner state of
 #                                       checkpoints/tracker stays): 32 MB tracked, for a call that carries nothing
+#   scripts/gpu_park.sh baseline [NAME...]  selfcontained, and also the learner states and deploy files of the
+#                                       baselines (checkpoints/tracker_<x>/, issue #14) except those of the NAMEs,
+#                                       whose learner states a `STAGES=baseline` call continues (--continue)
 #   scripts/gpu_park.sh restore         everything back (git status is then clean again)
 # trimesh (mujoco-mjx imports it), tensorboardX and the brax wheels stay in .whl/: a call without them fails.
 set -euo pipefail
@@ -19,8 +22,14 @@ park() { for f in "$@"; do [ -f "$f" ] || continue; mkdir -p "$P/$(dirname "$f")
 case "${1:-}" in
   selfcontained) park $big $learner; park $(ls .whl/*.whl | grep -E '/(pyopengl|glfw|flask)' || true) ;;
   campaign) park $big ;;
+  baseline)
+    shift; park $big $learner; park $(ls .whl/*.whl | grep -E '/(pyopengl|glfw|flask)' || true)
+    for d in checkpoints/tracker_*/; do
+      name=$(basename "$d"); name=${name#tracker_}
+      [[ " $* " == *" $name "* ]] || park "$d"learner.* "$d"policy.msgpack
+    done ;;
   restore) [ -d "$P" ] && (cd "$P" && find . -type f) | while read -r f; do mkdir -p "$(dirname "$f")"; mv "$P/$f" "$f"; done ;;
-  *) echo "usage: $0 selfcontained|campaign|restore" >&2; exit 2 ;;
+  *) echo "usage: $0 selfcontained|campaign|baseline [NAME...]|restore" >&2; exit 2 ;;
 esac
 echo "tracked: $(git ls-files | xargs du -cb 2>/dev/null | tail -n 1 | cut -f1) bytes; .whl: $(du -sb .whl 2>/dev/null | cut -f1) bytes"
 git status --short | head -n 12
