@@ -76,6 +76,7 @@ class BMEncDecPolicy(nn.Module):
     action_hidden: Sequence[int]
     quantizer: str = "vq"  # "vq" (learned codebook) | "ifsq"
     num_codes: int = 1024  # vq: codebook size K
+    vq_norm: str = "none"  # vq: "l2" = encoder outputs and codes on the sphere of radius sqrt(d) (vq.sphere)
     levels: int = 9  # ifsq: levels per channel
     height: bool = False  # "+H": the window's reference root heights join the encoder input
     action_dim: int = 29
@@ -90,6 +91,8 @@ class BMEncDecPolicy(nn.Module):
             raise ValueError(f"BMEncDecPolicy.quantizer must be 'vq' or 'ifsq'; got {self.quantizer!r}")
         if self.quantizer == "ifsq":
             check_levels(self.levels)
+        if self.vq_norm not in ("none", "l2"):
+            raise ValueError(f"BMEncDecPolicy.vq_norm must be 'none' or 'l2'; got {self.vq_norm!r}")
         self.encoder = MLP(
             tuple(self.encoder_hidden) + (self.latent_dim,), activation=self.activation,
             layer_norm=self.layer_norm, dtype=jnp.float32,
@@ -110,9 +113,10 @@ class BMEncDecPolicy(nn.Module):
         if self.quantizer == "ifsq":
             z_q, indices = ifsq_quantize(z_c, self.levels)
             return z_q, indices, {}
-        z_q, indices, e = vq.vq_quantize(z_c, self.codebook)
-        codebook_loss, commit_loss = vq.vq_losses(z_c, e)
-        return z_q, indices, dict(vq_codebook=codebook_loss, vq_commit=commit_loss)
+        z_e, codebook = (vq.sphere(z_c), vq.sphere(self.codebook)) if self.vq_norm == "l2" else (z_c, self.codebook)
+        z_q, indices, e = vq.vq_quantize(z_e, codebook)
+        codebook_loss, commit_loss = vq.vq_losses(z_e, e)
+        return z_q, indices, dict(vq_codebook=codebook_loss, vq_commit=commit_loss, z_e=z_e)
 
     def __call__(self, obs: Mapping[str, jax.Array]) -> tuple[jax.Array, jax.Array, dict[str, jax.Array]]:
         ref = bm_reference(obs, self.height)

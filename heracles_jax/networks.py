@@ -244,6 +244,9 @@ class TrackerNetConfig:
     vq_codes: int = 1024  # VQ-VAE codebook size K
     vq_dim: int = 64  # VQ-VAE code / latent width
     vq_beta: float = 0.25  # commitment loss weight β (van den Oord et al.)
+    # "l2": encoder outputs and codes on a sphere (heracles_jax/vq.py `sphere`; every preset); "none" = the
+    # plain codebook, the default only so that a config written before the field existed loads as it trained
+    vq_norm: str = "none"
     init_log_std: float = 0.0
     action_dim: int = 29
     activation: str = "elu"
@@ -284,6 +287,8 @@ class TrackerNetConfig:
                              f"({self.tf_heads})")
         if not self.vq_beta >= 0:
             raise ValueError(f"TrackerNetConfig.vq_beta must be >= 0; got {self.vq_beta}")
+        if self.vq_norm not in ("none", "l2"):
+            raise ValueError(f"TrackerNetConfig.vq_norm must be 'none' or 'l2'; got {self.vq_norm!r}")
 
     @classmethod
     def smoke(cls, policy: str = "ifsq") -> TrackerNetConfig:
@@ -291,13 +296,13 @@ class TrackerNetConfig:
         return cls(policy=policy, encoder_hidden=(64,), latent_dim=8, levels=5, recon_hidden=(64,),
                    action_hidden=(64, 64), mlp_actor_hidden=(64, 64), critic_hidden=(64, 64), tf_dim=32,
                    tf_heads=2, tf_layers=1, tf_ff=64, tf_tokenizer_hidden=(32,), tf_head_hidden=(64,),
-                   vq_codes=16, vq_dim=8)
+                   vq_codes=16, vq_dim=8, vq_norm="l2")
 
     @classmethod
     def gpu(cls, policy: str = "ifsq") -> TrackerNetConfig:
-        """Moderate networks for one H100 (the field defaults): MLP actor [512, 256, 128]; transformer 2 blocks
-        of 4 heads on 128-dim tokens; VQ-VAE 1024 codes of width 64."""
-        return cls(policy=policy)
+        """Moderate networks for one H100 (the field defaults but vq_norm): MLP actor [512, 256, 128];
+        transformer 2 blocks of 4 heads on 128-dim tokens; VQ-VAE 1024 l2-normalized codes of width 64."""
+        return cls(policy=policy, vq_norm="l2")
 
     @classmethod
     def paper(cls, policy: str = "ifsq") -> TrackerNetConfig:
@@ -315,7 +320,8 @@ class TrackerNetConfig:
         return cls(policy=policy, encoder_hidden=(1024, 512), latent_dim=32, levels=9,
                    recon_hidden=(512, 1024), action_hidden=(1024, 512, 256), mlp_actor_hidden=_MLP_PAPER,
                    critic_hidden=_MLP_PAPER, tf_dim=512, tf_heads=4, tf_layers=3, tf_ff=2048,
-                   tf_tokenizer_hidden=(512,), tf_head_hidden=(2048, 1024, 256), vq_codes=10240, vq_dim=512)
+                   tf_tokenizer_hidden=(512,), tf_head_hidden=(2048, 1024, 256), vq_codes=10240, vq_dim=512,
+                   vq_norm="l2")
 
 
 def make_tracker_networks(cfg: TrackerNetConfig) -> tuple[nn.Module, nn.Module]:
@@ -352,5 +358,5 @@ def _make_baseline_actor(cfg: TrackerNetConfig, act: Callable, dtype: Any) -> nn
     return baselines.BMEncDecPolicy(
         encoder_hidden=cfg.encoder_hidden, latent_dim=cfg.vq_dim if vqvae else cfg.latent_dim,
         recon_hidden=cfg.recon_hidden, action_hidden=cfg.action_hidden, quantizer="vq" if vqvae else "ifsq",
-        num_codes=cfg.vq_codes, levels=cfg.levels, height=not vqvae, encoder_precision=cfg.encoder_precision,
-        **common)
+        num_codes=cfg.vq_codes, vq_norm=cfg.vq_norm, levels=cfg.levels, height=not vqvae,
+        encoder_precision=cfg.encoder_precision, **common)

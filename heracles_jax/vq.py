@@ -13,6 +13,14 @@ are means over channels and batch (scale independent of d). No dead-code restart
 mutable state too): code usage is logged instead (`code_usage`: fraction used, perplexity), and the
 codebook starts as N(0, 1) rows, on the scale of the encoder's outputs, so that most codes are near some
 encoder output at the start.
+
+Normalized codes (`sphere`, TrackerNetConfig.vq_norm = "l2", the presets' choice): encoder outputs and codes
+are both projected onto the sphere of radius sqrt(d) before the nearest-code search and the losses, the
+l2-normalized codebook of Yu et al. 2021 ("Vector-quantized image modeling with improved VQGAN"). The nearest
+code is then the one of highest cosine similarity, both loss terms are 2·(1 − cos) ∈ [0, 4], and per channel
+the quantized latent stays on the unit scale. Without it the encoder's outputs can grow away from the
+codebook faster than a gradient-trained codebook follows: the gpu-preset VQ-VAE of 2026-12-21 ended with
+encoder outputs of rms 47 against codes of rms 1.4 and an auxiliary loss of ~4,000 (README, issue #14).
 """
 
 from __future__ import annotations
@@ -36,6 +44,13 @@ def squared_distances(z: jax.Array, codebook: jax.Array, precision=jax.lax.Preci
 def nearest_code(z: jax.Array, codebook: jax.Array) -> jax.Array:
     """Index of the nearest code (ties: the lowest index) for each vector of z (..., d) -> (...) int32."""
     return jnp.argmin(squared_distances(z, codebook), axis=-1).astype(jnp.int32)
+
+
+def sphere(x: jax.Array, eps: float = 1e-6) -> jax.Array:
+    """x (..., d) projected onto the sphere of radius sqrt(d): sqrt(d) · x / max(||x||, eps)."""
+    x = x.astype(jnp.float32)
+    norm = jnp.sqrt(jnp.sum(x * x, axis=-1, keepdims=True))
+    return x * (jnp.sqrt(jnp.float32(x.shape[-1])) / jnp.maximum(norm, eps))
 
 
 def vq_quantize(z_e: jax.Array, codebook: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:

@@ -2,12 +2,14 @@
 `train.tracker --policy` presets: shapes, gradients to every parameter, VQ-VAE assignment / usage / the
 straight-through estimator against numpy, and one actor.apply on the env's observation shapes."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from heracles_jax import baselines, vq
+from heracles_jax import baselines, checkpoint, vq
 from heracles_jax.networks import TrackerNetConfig, actor_obs_keys, make_tracker_networks, param_count
 from train import tracker, tracker_policies
 
@@ -126,20 +128,53 @@ def test_nearest_code_and_usage_match_numpy():
     assert float(one["perplexity"]) == pytest.approx(1.0) and int(one["unique_codes"]) == 1
 
 
-def test_vqvae_policy_assignment_and_tracker_code_stats():
+def _np_sphere(x):
+    x = np.asarray(x, np.float64)
+    return np.sqrt(x.shape[-1]) * x / np.linalg.norm(x, axis=-1, keepdims=True)
+
+
+def _vqvae_smoke(vq_norm):
     cfg = tracker.TrackerConfig.preset_config("smoke", "vqvae")
+    return dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, vq_norm=vq_norm))
+
+
+@pytest.mark.parametrize("vq_norm", ["none", "l2"])
+def test_vqvae_policy_assignment_and_tracker_code_stats(vq_norm):
+    # "l2": the nearest code of the encoder output on the sqrt(d) sphere is the one of highest cosine
+    # similarity, and the quantized latent is that normalized code (numpy reference)
+    cfg = _vqvae_smoke(vq_norm)
     actor, _ = make_tracker_networks(cfg.net)
     obs = _obs(jax.random.PRNGKey(5), cfg, batch=64)
     params = actor.init(jax.random.PRNGKey(6), obs)
     _, _, aux = actor.apply(params, obs)
     cb = np.asarray(params["params"]["codebook"], np.float64)
+    z = np.asarray(aux["z_c"], np.float64)
     idx = np.asarray(aux["indices"])
-    np.testing.assert_array_equal(idx, _np_nearest(np.asarray(aux["z_c"], np.float64), cb))
-    np.testing.assert_array_equal(np.asarray(aux["z_q"]), cb[idx].astype(np.float32))
+    if vq_norm == "l2":
+        cos = (z / np.linalg.norm(z, axis=-1, keepdims=True)) @ (cb / np.linalg.norm(cb, axis=-1, keepdims=True)).T
+        np.testing.assert_array_equal(idx, np.argmax(cos, axis=-1))
+        np.testing.assert_allclose(np.asarray(aux["z_q"]), _np_sphere(cb)[idx], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(np.linalg.norm(np.asarray(aux["z_q"]), axis=-1), np.sqrt(cfg.net.vq_dim),
+                                   rtol=1e-5)
+    else:
+        np.testing.assert_array_equal(idx, _np_nearest(z, cb))
+        np.testing.assert_array_equal(np.asarray(aux["z_q"]), cb[idx].astype(np.float32))
     assert tracker.code_usage_fn(actor, cfg) is not None
     stats = tracker_policies.code_stats(cfg, aux["indices"])
     assert int(stats["vq/unique_codes"]) == len(np.unique(idx))
     assert float(stats["vq/fraction_used"]) == pytest.approx(len(np.unique(idx)) / cfg.net.vq_codes)
+
+
+def test_vq_norm_is_every_presets_choice_and_old_configs_keep_the_plain_codebook():
+    for preset in ("smoke", "gpu", "paper"):
+        assert tracker.TrackerConfig.preset_config(preset, "vqvae").net.vq_norm == "l2"
+    d = checkpoint.config_to_dict(tracker.TrackerConfig.preset_config("gpu", "vqvae"))
+    del d["net"]["vq_norm"]  # a config.json written before the field existed
+    assert tracker.config_from_dict(d).net.vq_norm == "none"
+    with pytest.raises(ValueError, match="vq_norm must be 'none' or 'l2'"):
+        TrackerNetConfig(policy="vqvae", vq_norm="cosine")
+    big = jnp.asarray([[300.0, -400.0, 0.0, 0.0]])  # the sphere keeps the direction at radius sqrt(d)
+    np.testing.assert_allclose(np.asarray(vq.sphere(big)), [[1.2, -1.6, 0.0, 0.0]], rtol=1e-6)
 
 
 def test_straight_through_estimator_and_vq_loss_gradients():
@@ -169,16 +204,22 @@ def test_straight_through_estimator_and_vq_loss_gradients():
     assert value == pytest.approx((1 + beta) * np.mean(diff**2), rel=1e-5)
 
 
-def test_vqvae_aux_loss_is_recon_plus_codebook_plus_beta_commitment():
-    cfg = tracker.TrackerConfig.preset_config("smoke", "vqvae")
+@pytest.mark.parametrize("vq_norm", ["none", "l2"])
+def test_vqvae_aux_loss_is_recon_plus_codebook_plus_beta_commitment(vq_norm):
+    cfg = _vqvae_smoke(vq_norm)
     actor, _ = make_tracker_networks(cfg.net)
     obs = _obs(jax.random.PRNGKey(7), cfg)
     params = actor.init(jax.random.PRNGKey(8), obs)
     _, _, aux = actor.apply(params, obs)
     r, t = np.asarray(aux["recon"]), np.asarray(obs["bm"])[:, None, :67]
-    d = np.asarray(params["params"]["codebook"])[np.asarray(aux["indices"])] - np.asarray(aux["z_c"])
+    cb, z = np.asarray(params["params"]["codebook"], np.float64), np.asarray(aux["z_c"], np.float64)
+    if vq_norm == "l2":
+        cb, z = _np_sphere(cb), _np_sphere(z)
+    d = cb[np.asarray(aux["indices"])] - z
     expected = np.mean(((r - t) ** 2).sum(-1)) + (1 + cfg.net.vq_beta) * np.mean(d**2)
     assert float(tracker.make_aux_loss(cfg)(aux, obs)) == pytest.approx(expected, rel=1e-5)
+    if vq_norm == "l2":  # on the sphere each term is 2·(1 − cos) ≤ 4 per vector, however large z_c grows
+        assert np.all(np.asarray(aux["vq_commit"]) <= 4.0 + 1e-5)
 
 
 def test_ifsq_bm_reads_height_features_and_refuses_a_window_without_them():
