@@ -132,10 +132,20 @@ def train_smoke(runs_dir: str | pathlib.Path, tracker_iterations: int = SMOKE_TR
     return [MethodSpec("iFSQ", str(trk)), MethodSpec("Heracles", str(trk), str(gen))]
 
 
-def _missing_folder(path: str) -> bool:
-    """A checkpoint given as a folder (no file suffix) that does not exist: a baseline not trained yet."""
+def _why_untrained(path: str) -> str | None:
+    """Why a checkpoint given as a folder (no file suffix) has nothing to evaluate, or None: the folder does
+    not exist (a baseline not trained yet), or it holds a learner state but no deploy file (one still in
+    training, continued with --continue: its policy is written when it reaches its budget)."""
     p = pathlib.Path(path.removeprefix(ONNX_PREFIX))
-    return not p.suffix and not p.exists()
+    if p.suffix:
+        return None
+    if not p.exists():
+        return f"checkpoint folder {p} does not exist"
+    if (p / "learner.json").is_file() and not any((p / f).is_file() for f in ("policy.msgpack", "policy.onnx",
+                                                                              "generator.msgpack")):
+        return (f"checkpoint folder {p} holds a learner state but no deploy file (still in training; "
+                f"`python -m train.export_policy {p}` writes one)")
+    return None
 
 
 def select_rows(methods: Sequence[MethodSpec], rows: Sequence[str] | None, where: str) -> list[MethodSpec]:
@@ -152,13 +162,14 @@ def select_rows(methods: Sequence[MethodSpec], rows: Sequence[str] | None, where
 
 
 def skip_missing_folders(methods: Sequence[MethodSpec], log=print) -> list[MethodSpec]:
-    """Methods whose tracker or generator folder does not exist are dropped with a printed note (issue #14:
-    the README's table command names every baseline folder); a missing *file* stays an error."""
+    """Methods whose tracker or generator folder does not exist, or holds only a learner state, are dropped
+    with a printed note (issue #14: the README's table command names every baseline folder); a missing *file*
+    stays an error."""
     kept = []
     for m in methods:
-        gone = [p for p in (m.tracker, m.generator) if p and _missing_folder(p)]
-        if gone:
-            log(f"note: method {m.name!r} skipped: checkpoint folder {gone[0]} does not exist")
+        why = [w for w in (_why_untrained(p) for p in (m.tracker, m.generator) if p) if w]
+        if why:
+            log(f"note: method {m.name!r} skipped: {why[0]}")
         else:
             kept.append(m)
     if methods and not kept:

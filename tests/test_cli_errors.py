@@ -175,6 +175,14 @@ def test_sim2sim_skips_missing_checkpoint_folders(tmp_path):
                      f"note: method 'H' skipped: checkpoint folder {tmp_path / 'generator_nokin'} does not exist"]
     with pytest.raises(SystemExit, match="none of the --method checkpoint folders exists"):
         sim2sim.skip_missing_folders(methods[:1], notes.append)
+    training = tmp_path / "tracker_ifsq_bm"  # a learner state only: still in training, skipped too
+    training.mkdir()
+    (training / "learner.json").write_text("{}")
+    notes.clear()
+    assert sim2sim.skip_missing_folders([parse_method(f"iFSQ BM={training}"), methods[1]], notes.append) == \
+        [methods[1]]
+    assert notes == [f"note: method 'iFSQ BM' skipped: checkpoint folder {training} holds a learner state but no "
+                     f"deploy file (still in training; `python -m train.export_policy {training}` writes one)"]
     missing_file = parse_method(f"Y={tmp_path / 'policy.msgpack'}")
     assert sim2sim.skip_missing_folders([missing_file], notes.append) == [missing_file]
     with pytest.raises(SystemExit, match="not found"):
