@@ -42,7 +42,9 @@
 #              side by side into $HJ/tracker_<name> for BASE_ITERS iterations (default 643 = 253 M steps) or the
 #              time left (BASE_MEM memory share each), or continued from checkpoints/tracker_<name>/learner.json;
 #              deploy files come back in results.tar.gz and learner states as <name>_learner.*, a warm
-#              machine resumes them
+#              machine resumes them; BASE_FRESH: names started from scratch even where checkpoints/ has a
+#              learner state (a changed recipe, e.g. the l2-normalized VQ-VAE codebook); BASE_MEM_<name> a
+#              memory share of its own (the gpu-preset transformer's update needs ~51 GiB at 16,384 envs)
 set -u
 T0=$(date +%s); BUDGET=${BUDGET:-560}; HJ=${HJ:-/tmp/hj}
 left() { echo $(( BUDGET - ($(date +%s) - T0) )); }
@@ -217,9 +219,11 @@ for stage in ${STAGES:-tracker}; do
       for b in ${BASELINES:?set BASELINES}; do
         d="$HJ/tracker_$b"
         if [ -f "$d/config.json" ]; then a=(--resume "$d")
-        elif [ -f "checkpoints/tracker_$b/learner.json" ]; then a=(--continue "checkpoints/tracker_$b" --out "$d")
+        elif [ -f "checkpoints/tracker_$b/learner.json" ] && [[ " ${BASE_FRESH:-} " != *" $b "* ]]; then
+          a=(--continue "checkpoints/tracker_$b" --out "$d")
         else a=(--preset gpu --policy "$b" --motions data_cache/train_real.npz --impl "${IMPL:-warp}" --out "$d"); fi
-        XLA_PYTHON_CLIENT_MEM_FRACTION=${BASE_MEM:-0.4} timeout $(( tl + 40 )) python3 -m train.tracker "${a[@]}" \
+        mem="BASE_MEM_$b"; mem=${!mem:-${BASE_MEM:-0.4}}  # BASE_MEM_transformer=0.6: a share of its own
+        XLA_PYTHON_CLIENT_MEM_FRACTION=$mem timeout $(( tl + 40 )) python3 -m train.tracker "${a[@]}" \
           --iterations "${BASE_ITERS:-643}" --time-limit "$tl" >> "$R/train_$b.log" 2>&1 &
         pids+=($!)
       done
