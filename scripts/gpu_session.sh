@@ -44,7 +44,7 @@
 #              deploy files come back in results.tar.gz and learner states as <name>_learner.*, a warm
 #              machine resumes them; BASE_FRESH: names started from scratch even where checkpoints/ has a
 #              learner state (a changed recipe, e.g. the l2-normalized VQ-VAE codebook); BASE_MEM_<name> a
-#              memory share of its own (the gpu-preset transformer's update needs ~51 GiB at 16,384 envs)
+#              memory share of its own (the gpu-preset transformer's fused iteration takes ~51 GiB at 16,384 envs)
 set -u
 T0=$(date +%s); BUDGET=${BUDGET:-560}; HJ=${HJ:-/tmp/hj}
 left() { echo $(( BUDGET - ($(date +%s) - T0) )); }
