@@ -19,11 +19,12 @@ big="checkpoints/tracker_ifsq_253M/policy.msgpack checkpoints/tab6_cpu/generator
   $(ls docs/results/*.json.gz 2>/dev/null || true)"
 learner="checkpoints/tracker/learner.000.msgpack checkpoints/tracker/learner.001.msgpack"
 park() { for f in "$@"; do [ -f "$f" ] || continue; mkdir -p "$P/$(dirname "$f")"; mv "$f" "$P/$f"; done; }
+selfcontained() { park $big $learner; park $(ls .whl/*.whl | grep -E '/(pyopengl|glfw|flask)' || true); }
 case "${1:-}" in
-  selfcontained) park $big $learner; park $(ls .whl/*.whl | grep -E '/(pyopengl|glfw|flask)' || true) ;;
+  selfcontained) selfcontained ;;
   campaign) park $big ;;
   baseline)
-    shift; park $big $learner; park $(ls .whl/*.whl | grep -E '/(pyopengl|glfw|flask)' || true)
+    shift; selfcontained
     for d in checkpoints/tracker_*/; do
       name=$(basename "$d"); name=${name#tracker_}
       [[ " $* " == *" $name "* ]] || park "$d"learner.* "$d"policy.msgpack
