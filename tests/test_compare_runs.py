@@ -1,5 +1,7 @@
 """train/compare_runs.py: training curves per wall-clock second (issue #13 item 1's preset rule)."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -39,6 +41,11 @@ def test_levels_and_rates(tmp_path):
     cr.main([f"paper={slow}", f"fast={fast}", "--out", str(tmp_path / "cmp")])
     assert (tmp_path / "cmp" / "compare.png").stat().st_size > 1000
     assert "| paper |" in (tmp_path / "cmp" / "compare.md").read_text()
+    # repeated --metric flags add up, and --metric=-NAME passes a lower-is-better one
+    cr.main([f"paper={slow}", f"fast={fast}", "--out", str(tmp_path / "cmp2"), "--metric", "episode/score",
+             "--metric=-episode/length"])
+    assert set(json.loads((tmp_path / "cmp2" / "compare.json").read_text())["metrics"]) == \
+        {"episode/score", "-episode/length"}
 
 
 def test_missing_or_foreign_runs_are_one_clear_error(tmp_path):

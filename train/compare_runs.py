@@ -9,7 +9,7 @@ start, build and compiles included, continued across `--resume`) and writes to -
 - compare.md / compare.json: per run the final env steps, wall seconds and steady env steps/s (between the
   first and the last logged row, so without the first compile), and for each metric the first wall second
   and env step at which the run reaches each --levels fraction of the best value that all runs reach
-  (higher is better; for a metric where lower is better, name it with a leading '-': `-episode/...`).
+  (higher is better; for a metric where lower is better, name it with a leading '-': `--metric=-env/...`).
   "Learns at least as fast per wall-clock second" reads: at every level, its wall seconds are no larger.
 """
 
@@ -114,7 +114,9 @@ def plot(runs: Mapping[str, Mapping[str, np.ndarray]], metrics: Sequence[str], p
 def main(argv: Sequence[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", help="run folders (NAME=DIR to name one)")
-    p.add_argument("--metric", nargs="+", default=list(DEFAULT_METRICS))
+    p.add_argument("--metric", nargs="+", action="extend", default=None,
+                   help=f"metrics to compare (default {' '.join(DEFAULT_METRICS)}); repeatable, and a lower-is-better "
+                        f"one is given as --metric=-NAME (a bare -NAME would read as a flag)")
     p.add_argument("--levels", nargs="+", type=float, default=[0.5, 0.8, 0.9, 0.95])
     p.add_argument("--out", default="runs/compare")
     a = p.parse_args(argv)
@@ -124,10 +126,11 @@ def main(argv: Sequence[str] | None = None) -> None:
         runs[name] = load_run(pathlib.Path(folder))
     out = pathlib.Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    summary = compare(runs, a.metric, a.levels)
+    metrics = a.metric or list(DEFAULT_METRICS)
+    summary = compare(runs, metrics, a.levels)
     (out / "compare.json").write_text(json.dumps(summary, indent=1))
     (out / "compare.md").write_text(markdown(summary))
-    plot(runs, a.metric, out / "compare.png")
+    plot(runs, metrics, out / "compare.png")
     print(markdown(summary))
 
 
