@@ -267,6 +267,19 @@ def test_cli_policy_flag(policy, tmp_path):
     assert a.cfg == tracker.TrackerConfig.preset_config("gpu", policy)
 
 
+def test_cli_vq_norm_flag(tmp_path, capsys):
+    # the plain codebook stays reachable for new VQ-VAE runs (the ablation of the divergence), nowhere else
+    a = tracker.parse(["--policy", "vqvae", "--preset", "gpu", "--vq-norm", "none", "--out", str(tmp_path)])
+    assert a.cfg.net.vq_norm == "none"
+    assert dataclasses.replace(a.cfg, net=dataclasses.replace(a.cfg.net, vq_norm="l2")) == \
+        tracker.TrackerConfig.preset_config("gpu", "vqvae")  # the flag changes nothing else
+    for argv, msg in ((["--policy", "mlp", "--vq-norm", "l2"], "--vq-norm is a setting of --policy vqvae"),
+                      (["--continue", str(tmp_path), "--vq-norm", "l2"], "--vq-norm cannot change it")):
+        with pytest.raises(SystemExit):
+            tracker.parse(argv + ["--out", str(tmp_path / "o")])
+        assert msg in capsys.readouterr().err
+
+
 # ---- on the env's observations ----
 
 @pytest.fixture(scope="module")

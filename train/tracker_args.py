@@ -58,6 +58,9 @@ def build_parser(description: str | None = None) -> argparse.ArgumentParser:
                    help="critic lr not scaled by the KL factor (ppo.critic_lr_follows_kl=False; also with --continue)")
     p.add_argument("--dtype", choices=["float32", "bfloat16"], default=None,
                    help="matmul dtype of the networks (params stay float32; also with --continue)")
+    p.add_argument("--vq-norm", choices=["l2", "none"], default=None,
+                   help="--policy vqvae, new runs: the codebook on the sphere (l2, the presets') or plain (none, "
+                        "the run that diverged; heracles_jax/vq.py)")
     p.add_argument("--joint-pos-reward", default=None, metavar="W[,SIGMA]",
                    help="add the joint-position term W·exp(-|q - q_ref|^2/SIGMA^2) to the reward (not in the paper's "
                         "Tab. 1a; SIGMA default 1 rad; W 0 = off; also with --continue)")
@@ -159,6 +162,7 @@ def _base_config(p: argparse.ArgumentParser, a: argparse.Namespace) -> tuple[Tra
     if src:
         fixed = ("preset", "policy", "seed") + (("motions", "envs", "dtype") if a.resume else ())
         given = [f"--{k}" for k in fixed if getattr(a, k) is not None]
+        given += ["--vq-norm"] if a.vq_norm else []
         if given:
             p.error(f"{'--resume' if a.resume else '--continue'} takes its config from {src}/config.json; "
                     f"{', '.join(given)} cannot change it")
@@ -181,6 +185,10 @@ def _base_config(p: argparse.ArgumentParser, a: argparse.Namespace) -> tuple[Tra
             cfg = dataclasses.replace(cfg, seed=a.seed)
         if a.dtype:
             cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, dtype=a.dtype))
+        if a.vq_norm:
+            if cfg.policy != "vqvae":
+                p.error(f"--vq-norm is a setting of --policy vqvae, not of {cfg.policy!r}")
+            cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, vq_norm=a.vq_norm))
     return cfg, out
 
 
