@@ -91,8 +91,7 @@ class BMEncDecPolicy(nn.Module):
             raise ValueError(f"BMEncDecPolicy.quantizer must be 'vq' or 'ifsq'; got {self.quantizer!r}")
         if self.quantizer == "ifsq":
             check_levels(self.levels)
-        if self.vq_norm not in ("none", "l2"):
-            raise ValueError(f"BMEncDecPolicy.vq_norm must be 'none' or 'l2'; got {self.vq_norm!r}")
+        vq.check_norm(self.vq_norm, "BMEncDecPolicy.vq_norm")
         self.encoder = MLP(
             tuple(self.encoder_hidden) + (self.latent_dim,), activation=self.activation,
             layer_norm=self.layer_norm, dtype=jnp.float32,

@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from heracles_jax import vq
 from heracles_jax.quant import check_levels, ifsq_quantize
 
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
@@ -287,8 +288,7 @@ class TrackerNetConfig:
                              f"({self.tf_heads})")
         if not self.vq_beta >= 0:
             raise ValueError(f"TrackerNetConfig.vq_beta must be >= 0; got {self.vq_beta}")
-        if self.vq_norm not in ("none", "l2"):
-            raise ValueError(f"TrackerNetConfig.vq_norm must be 'none' or 'l2'; got {self.vq_norm!r}")
+        vq.check_norm(self.vq_norm, "TrackerNetConfig.vq_norm")
 
     @classmethod
     def smoke(cls, policy: str = "ifsq") -> TrackerNetConfig:

@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 
 sg = jax.lax.stop_gradient
+NORMS = ("none", "l2")  # TrackerNetConfig.vq_norm: the plain codebook, or codes and encoder outputs on a sphere
 
 
 def squared_distances(z: jax.Array, codebook: jax.Array, precision=jax.lax.Precision.HIGHEST) -> jax.Array:
@@ -44,6 +45,12 @@ def squared_distances(z: jax.Array, codebook: jax.Array, precision=jax.lax.Preci
 def nearest_code(z: jax.Array, codebook: jax.Array) -> jax.Array:
     """Index of the nearest code (ties: the lowest index) for each vector of z (..., d) -> (...) int32."""
     return jnp.argmin(squared_distances(z, codebook), axis=-1).astype(jnp.int32)
+
+
+def check_norm(norm: str, what: str) -> None:
+    """A clear ValueError naming `what` unless `norm` is one of NORMS."""
+    if norm not in NORMS:
+        raise ValueError(f"{what} must be {' or '.join(map(repr, NORMS))}; got {norm!r}")
 
 
 def sphere(x: jax.Array, eps: float = 1e-6) -> jax.Array:

@@ -92,7 +92,7 @@ def test_bench_ppo_schedule_flag():
     assert bench.profile_name(fast, "bfloat16", "default") == "bfloat16_default_e2m8"
 
 
-def test_bench_policy_flag_times_the_named_tracker_policy():
+def test_bench_policy_flag_times_the_named_tracker_policy(capsys):
     # make bench --policy: a training line of each Tab. 4 policy, with its own observations and actor
     mlp = bench.train_config(64, "jax", "gpu", "float32", policy="mlp")
     assert (mlp.policy, mlp.env.bm_obs, mlp.env.height_obs, mlp.net.policy) == ("mlp", True, False, "mlp")
@@ -101,5 +101,6 @@ def test_bench_policy_flag_times_the_named_tracker_policy():
     assert bench.profile_name(mlp, "float32", "default") == "mlp_float32_default_e5m4"
     assert bench.profile_name(bench.train_config(64, "jax", "gpu", "float32"), "float32", "default") == \
         "float32_default_e5m4"
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as e:
         bench.main(["--what", "train", "--policy", "lstm"])
+    assert e.value.code == 2 and "invalid choice: 'lstm'" in capsys.readouterr().err

@@ -14,7 +14,7 @@ import pathlib
 from typing import NamedTuple
 
 from envs.config import parse_low_termination
-from heracles_jax import cli, robot
+from heracles_jax import cli, robot, vq
 from heracles_jax.generator import loop
 from train.tracker_config import TrackerConfig, config_from_dict
 from train.tracker_policies import POLICIES
@@ -58,7 +58,7 @@ def build_parser(description: str | None = None) -> argparse.ArgumentParser:
                    help="critic lr not scaled by the KL factor (ppo.critic_lr_follows_kl=False; also with --continue)")
     p.add_argument("--dtype", choices=["float32", "bfloat16"], default=None,
                    help="matmul dtype of the networks (params stay float32; also with --continue)")
-    p.add_argument("--vq-norm", choices=["l2", "none"], default=None,
+    p.add_argument("--vq-norm", choices=list(vq.NORMS), default=None,
                    help="--policy vqvae, new runs: the codebook on the sphere (l2, the presets') or plain (none, "
                         "the run that diverged; heracles_jax/vq.py)")
     p.add_argument("--joint-pos-reward", default=None, metavar="W[,SIGMA]",
