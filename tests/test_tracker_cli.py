@@ -152,6 +152,31 @@ def test_continue_refuses_another_config(tmp_path, monkeypatch):
         tracker.train(other, tmp_path / "next", quiet=True, continue_from=src)
 
 
+def test_continue_takes_a_learner_written_before_a_config_field_existed(tmp_path, monkeypatch):
+    # the baselines' learner states predate net.vq_norm: a field absent in the saved config means its
+    # default (as config.json loads), so they continue; a saved run without the field against a current
+    # value other than the default is still refused, by name
+    from heracles_jax import tree_file
+    from train import ppo
+
+    monkeypatch.setattr(tracker, "build", _toy_build)
+    src = tmp_path / "src"
+    a = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "1", "--out", str(src)])
+    cfg = dataclasses.replace(a.cfg, net=dataclasses.replace(a.cfg.net, vq_norm="none"))
+    ts = tracker.train(cfg, src, quiet=True)
+    path = src / f"{tracker.LEARNER}.json"
+    manifest = json.loads(path.read_text())
+    assert manifest["config"]["net"].pop("vq_norm") == "none"
+    path.write_text(json.dumps(manifest))
+    loaded = tracker.load_learner(src, ts, checkpoint.config_to_dict(cfg))
+    for x, y in zip(jax.tree.leaves(jax.device_get(ppo.learner_state(ts))),
+                    jax.tree.leaves(jax.device_get(ppo.learner_state(loaded))), strict=True):
+        np.testing.assert_array_equal(x, y)
+    l2 = checkpoint.config_to_dict(dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, vq_norm="l2")))
+    with pytest.raises(tree_file.TreeFileError, match="net.vq_norm: checkpoint 'none' != current 'l2'"):
+        tracker.load_learner(src, ts, l2)
+
+
 def test_shipped_learner_state_is_whole_and_matches_the_deploy_file():
     # checkpoints/tracker is continued by `--continue`: its parts must pass the manifest's sha256 check and
     # hold the very actor and normalizer of the shipped policy.msgpack

@@ -106,6 +106,13 @@ def _without_batch_and_impl(conf: dict) -> dict:
     return conf
 
 
+def _comparable_learner_config(conf: dict) -> dict:
+    """`conf` with every field the saved run predates at its default (through config_from_dict, as the run's
+    config.json loads: a field absent in an older run means its default), then `_without_batch_and_impl`.
+    So a learner written before a field existed (e.g. net.vq_norm) continues; a changed field is refused."""
+    return _without_batch_and_impl(checkpoint.config_to_dict(config_from_dict(conf)))
+
+
 def recorded_clip_order(src: pathlib.Path) -> list[str] | None:
     """The clip order a run in `src` was trained in: its learner state's (learner.json), else its deploy
     file's (policy.msgpack.json); None when neither records it."""
@@ -129,7 +136,7 @@ def load_learner(src: pathlib.Path, ts: Any, conf: dict, num_clips: int | None =
         b0 = int(np.sum(np.asarray(full.bin_clip) < num_clips))
         ts = ts.replace(sampler=sampler_lib.init(b0, scfg, full.bin_clip[:b0]))
     learner, _ = tree_file.load_tree(src, LEARNER, ppo.learner_state(ts), config=conf,
-                                     ignore_config_keys=CONTINUE_IGNORED, comparable=_without_batch_and_impl)
+                                     ignore_config_keys=CONTINUE_IGNORED, comparable=_comparable_learner_config)
     ts = ppo.with_learner(ts, learner)
     if ts.sampler.num_bins < full.num_bins:
         print(f"grown corpus: {full.num_bins - ts.sampler.num_bins} new bins start fresh in the sampler")
