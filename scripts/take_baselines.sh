@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Puts what a `STAGES=baseline` call of scripts/gpu_session.sh returned (issue #14) into
+# checkpoints/tracker_<name>/, and writes the deploy file of every run that reached its iteration target.
+# Run from the project root:  scripts/take_baselines.sh FILES_AT   (the call's files: <name>_learner.*,
+# learner_parts.tar when more than two learners came back, results.tar.gz with metrics.csv/config/curves)
+# Each learner state replaces the folder's old one whole (no stale part is left beside a new one); a stale
+# deploy file goes, and `train.export_policy` writes it again once the run is done (iteration = its target).
+set -euo pipefail
+src=${1:?usage: $0 FILES_AT}
+PY=${PY:-.venv/bin/python}
+tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
+cp "$src"/* "$tmp"/
+[ -f "$tmp/learner_parts.tar" ] && tar xf "$tmp/learner_parts.tar" -C "$tmp"
+mkdir -p "$tmp/res"; [ -f "$tmp/results.tar.gz" ] && tar xzf "$tmp/results.tar.gz" -C "$tmp/res"
+shopt -s nullglob
+taken=0
+for js in "$tmp"/*_learner.json; do
+  name=$(basename "$js" _learner.json)
+  case " mlp transformer vqvae ifsq_bm ifsq_h " in *" $name "*) ;; *) echo "skip $name (not a baseline)"; continue ;; esac
+  d=checkpoints/tracker_$name res=$tmp/res/tracker_$name
+  for f in metrics.csv config.json; do
+    [ -f "$res/$f" ] || { echo "error: $src holds ${name}_learner.json but no tracker_$name/$f in results.tar.gz" >&2; exit 1; }
+  done
+  mkdir -p "$d"; rm -f "$d"/learner.* "$d"/policy.msgpack "$d"/policy.msgpack.json
+  for f in "$tmp/${name}"_learner.*; do cp "$f" "$d/learner.${f##*_learner.}"; done
+  cp "$res/metrics.csv" "$res/config.json" "$d/"; [ -f "$res/curves.png" ] && cp "$res/curves.png" "$d/"
+  chmod 644 "$d"/*
+  it=$(tail -n 1 "$d/metrics.csv" | cut -d, -f1); it=${it%.*}
+  target=$("$PY" -c "import json, sys; print(json.load(open(sys.argv[1]))['iterations'])" "$d/config.json")
+  echo "$name: iteration $it of $target"
+  if [ "$it" -ge "$target" ]; then "$PY" -m train.export_policy "$d"; fi
+  taken=$((taken + 1))
+done
+[ "$taken" -gt 0 ] || { echo "error: no <name>_learner.json in $src" >&2; exit 1; }
