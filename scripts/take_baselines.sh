@@ -13,10 +13,12 @@ cp "$src"/* "$tmp"/
 [ -f "$tmp/learner_parts.tar" ] && tar xf "$tmp/learner_parts.tar" -C "$tmp"
 mkdir -p "$tmp/res"; [ -f "$tmp/results.tar.gz" ] && tar xzf "$tmp/results.tar.gz" -C "$tmp/res"
 shopt -s nullglob
+# the baselines: every tracker policy but the shipped iFSQ (train/tracker_policies.py, one list)
+baselines=" $("$PY" -c "from train.tracker_policies import POLICIES; print(' '.join(p for p in POLICIES if p != 'ifsq'))") "
 taken=0
 for js in "$tmp"/*_learner.json; do
   name=$(basename "$js" _learner.json)
-  case " mlp transformer vqvae ifsq_bm ifsq_h " in *" $name "*) ;; *) echo "skip $name (not a baseline)"; continue ;; esac
+  case "$baselines" in *" $name "*) ;; *) echo "skip $name (not a baseline)"; continue ;; esac
   d=checkpoints/tracker_$name res=$tmp/res/tracker_$name
   for f in metrics.csv config.json; do
     [ -f "$res/$f" ] || { echo "error: $src holds ${name}_learner.json but no tracker_$name/$f in results.tar.gz" >&2; exit 1; }
