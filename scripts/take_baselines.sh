@@ -9,6 +9,7 @@ set -euo pipefail
 src=${1:?usage: $0 FILES_AT}
 PY=${PY:-.venv/bin/python}
 tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
+compgen -G "$src/*" > /dev/null || { echo "error: $src holds no files (give a baseline call's files_at)" >&2; exit 1; }
 cp "$src"/* "$tmp"/
 [ -f "$tmp/learner_parts.tar" ] && tar xf "$tmp/learner_parts.tar" -C "$tmp"
 mkdir -p "$tmp/res"; [ -f "$tmp/results.tar.gz" ] && tar xzf "$tmp/results.tar.gz" -C "$tmp/res"
