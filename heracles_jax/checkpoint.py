@@ -21,7 +21,7 @@ import dataclasses
 import json
 import os
 import pathlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import flax.serialization
@@ -211,11 +211,14 @@ def restore(
     config: Any | None = None,
     step: int | None = None,
     ignore_config_keys: Sequence[str] = (),
+    comparable: Callable[[dict], dict] | None = None,
 ) -> Any:
     """Restore checkpoint `step` (default: latest) into the structure/shardings of `target_like`.
 
     With `config`, the saved config must equal it (top-level keys in `ignore_config_keys` excepted), else
     CheckpointMismatchError lists the differing entries; the tree (paths, shapes, dtypes) is always checked.
+    `comparable` maps both JSON configs (saved, current) before they are compared, e.g. to fill the defaults
+    of fields a checkpoint predates.
     """
     directory = pathlib.Path(directory).absolute()
     step = _resolve_step(directory, step)
@@ -225,6 +228,8 @@ def restore(
         if config is not None:
             saved_cfg = mngr.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))["config"]
             cur = _canonical(config)
+            if comparable is not None:
+                saved_cfg, cur = comparable(saved_cfg), comparable(cur)
             if isinstance(saved_cfg, dict) and isinstance(cur, dict):
                 for k in ignore_config_keys:
                     saved_cfg.pop(k, None)

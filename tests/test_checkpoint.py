@@ -86,6 +86,22 @@ def test_config_mismatch_message(tmp_path):
     assert_trees_equal(out, make_state())
 
 
+def test_comparable_fills_a_field_the_checkpoint_predates(tmp_path):
+    # a checkpoint written before `lr` existed: with a `comparable` that fills its default it restores;
+    # the current run's non-default value is still refused by name; without `comparable` it is refused
+    ck.save(tmp_path, 1, make_state(2.0), {"ppo": {"num_envs": 64, "keys": ["a", "b"]}, "seed": 1})
+
+    def fill(c):
+        return {**c, "ppo": {"lr": 1e-3, **c["ppo"]}}
+
+    out = ck.restore(tmp_path, make_state(), config={"ppo": FakeConfig(), "seed": 1}, comparable=fill)
+    assert_trees_equal(out, make_state(2.0))
+    with pytest.raises(ck.CheckpointMismatchError, match="ppo.lr: checkpoint 0.001 != current 0.01"):
+        ck.restore(tmp_path, make_state(), config={"ppo": FakeConfig(lr=1e-2), "seed": 1}, comparable=fill)
+    with pytest.raises(ck.CheckpointMismatchError, match="ppo.lr: absent in checkpoint"):
+        ck.restore(tmp_path, make_state(), config={"ppo": FakeConfig(), "seed": 1})
+
+
 def test_tree_mismatch_message(tmp_path):
     ck.save(tmp_path, 1, make_state(), {"x": 1})
     expected = r"params\.w checkpoint \(3, 2\) float32 vs current \(4, 2\)"

@@ -94,6 +94,24 @@ def test_time_limit_stops_with_a_resumable_checkpoint(tmp_path, monkeypatch):
     assert float(rows[1][2]) >= float(rows[0][2])  # wall time continues across the resume
 
 
+def test_resume_takes_a_checkpoint_written_before_a_config_field_existed(tmp_path, monkeypatch):
+    # exact --resume, like --continue: a field absent in the orbax checkpoint's config means its default
+    monkeypatch.setattr(tracker, "build", _toy_build)
+    cfg, out, *_ = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "50", "--out",
+                                  str(tmp_path / "r")])
+    cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, vq_norm="none"))  # the field's default
+    tracker.train(cfg, out, quiet=True, time_limit=0.0)
+    meta = out / "ckpt" / "1" / "config" / "metadata"
+    saved = json.loads(meta.read_text())
+    assert saved["net"].pop("vq_norm") == cfg.net.vq_norm == "none"
+    meta.write_text(json.dumps(saved))
+    ts = tracker.train(cfg, out, resume=True, quiet=True, time_limit=0.0)
+    assert int(ts.iteration) == 2
+    l2 = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, vq_norm="l2"))
+    with pytest.raises(checkpoint.CheckpointMismatchError, match="net.vq_norm: checkpoint 'none' != current 'l2'"):
+        tracker.train(l2, out, resume=True, quiet=True, time_limit=0.0)
+
+
 def test_continue_from_learner_state_keeps_training_continuous(tmp_path, monkeypatch):
     # --continue: the learner state (no env state) of a finished run goes on in a new folder with fresh
     # envs: params, optimizers, normalizer and sampler are exactly the saved ones, the curve and the

@@ -106,11 +106,16 @@ def _without_batch_and_impl(conf: dict) -> dict:
     return conf
 
 
-def _comparable_learner_config(conf: dict) -> dict:
+def _with_defaults(conf: dict) -> dict:
     """`conf` with every field the saved run predates at its default (through config_from_dict, as the run's
-    config.json loads: a field absent in an older run means its default), then `_without_batch_and_impl`.
-    So a learner written before a field existed (e.g. net.vq_norm) continues; a changed field is refused."""
-    return _without_batch_and_impl(checkpoint.config_to_dict(config_from_dict(conf)))
+    config.json loads: a field absent in an older run means its default). So a checkpoint or learner written
+    before a field existed (e.g. net.vq_norm) is taken; a changed field is still refused by name."""
+    return checkpoint.config_to_dict(config_from_dict(conf))
+
+
+def _comparable_learner_config(conf: dict) -> dict:
+    """`_with_defaults`, then `_without_batch_and_impl`: what --continue compares."""
+    return _without_batch_and_impl(_with_defaults(conf))
 
 
 def recorded_clip_order(src: pathlib.Path) -> list[str] | None:
@@ -175,7 +180,8 @@ def _start_state(cfg: TrackerConfig, conf: dict, init_fn, ckpt_dir: pathlib.Path
         return ts, int(ts.iteration)
     ts = init_fn(jax.random.PRNGKey(cfg.seed))
     if resume and checkpoint.latest_step(ckpt_dir) is not None:
-        ts = checkpoint.restore(ckpt_dir, ts, config=conf, ignore_config_keys=("iterations",))
+        ts = checkpoint.restore(ckpt_dir, ts, config=conf, ignore_config_keys=("iterations",),
+                                comparable=_with_defaults)
         print(f"resumed from {ckpt_dir} at iteration {int(ts.iteration)}")
     return ts, int(ts.iteration)
 
