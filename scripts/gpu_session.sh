@@ -44,7 +44,9 @@
 #              deploy files come back in results.tar.gz and learner states as <name>_learner.*, a warm
 #              machine resumes them; BASE_FRESH: names started from scratch even where checkpoints/ has a
 #              learner state (a changed recipe, e.g. the l2-normalized VQ-VAE codebook); BASE_MEM_<name> a
-#              memory share of its own (the gpu-preset transformer's fused iteration takes ~51 GiB at 16,384 envs)
+#              memory share of its own (the gpu-preset transformer's fused iteration takes ~51 GiB at 16,384 envs,
+#              ~14 GiB with BASE_ARGS_transformer="--grad-chunks 4"); BASE_ARGS_<name>: flags of its fresh or
+#              continued run (a --resume takes them from its config.json)
 set -u
 T0=$(date +%s); BUDGET=${BUDGET:-560}; HJ=${HJ:-/tmp/hj}
 left() { echo $(( BUDGET - ($(date +%s) - T0) )); }
@@ -218,10 +220,12 @@ for stage in ${STAGES:-tracker}; do
       tl=$(( $(left) - ${RESERVE:-45} )); pids=()
       for b in ${BASELINES:?set BASELINES}; do
         d="$HJ/tracker_$b"
-        if [ -f "$d/config.json" ]; then a=(--resume "$d")
+        extra="BASE_ARGS_$b"; read -r -a extra <<< "${!extra:-}"  # e.g. BASE_ARGS_transformer="--grad-chunks 4"
+        if [ -f "$d/config.json" ]; then a=(--resume "$d")  # its config.json already holds those flags
         elif [ -f "checkpoints/tracker_$b/learner.json" ] && [[ " ${BASE_FRESH:-} " != *" $b "* ]]; then
-          a=(--continue "checkpoints/tracker_$b" --out "$d")
-        else a=(--preset gpu --policy "$b" --motions data_cache/train_real.npz --impl "${IMPL:-warp}" --out "$d"); fi
+          a=(--continue "checkpoints/tracker_$b" --out "$d" ${extra[@]+"${extra[@]}"})
+        else a=(--preset gpu --policy "$b" --motions data_cache/train_real.npz --impl "${IMPL:-warp}" --out "$d"
+                ${extra[@]+"${extra[@]}"}); fi
         mem="BASE_MEM_$b"; mem=${!mem:-${BASE_MEM:-0.4}}  # BASE_MEM_transformer=0.6: a share of its own
         XLA_PYTHON_CLIENT_MEM_FRACTION=$mem timeout $(( tl + 40 )) python3 -m train.tracker "${a[@]}" \
           --iterations "${BASE_ITERS:-643}" --time-limit "$tl" >> "$R/train_$b.log" 2>&1 &

@@ -272,3 +272,38 @@ def test_critic_lr_can_be_decoupled_from_the_kl_factor():
     assert float(m["lr/critic"]) == pytest.approx(cfg.critic_lr)
     assert float(ts.critic_opt_state.hyperparams["learning_rate"]) == pytest.approx(cfg.critic_lr)
     assert float(ts.actor_opt_state.hyperparams["learning_rate"]) == pytest.approx(float(m["lr/actor"]))
+
+
+class _AuxToyActor(ToyActor):
+    """ToyActor that also returns its mean as aux, so the auxiliary loss (a per-device mean) has gradients."""
+
+    def __call__(self, obs):
+        mean, log_std, _ = super().__call__(obs)
+        return mean, log_std, {"mean": mean}
+
+
+def test_grad_chunks_give_the_same_update():
+    # K micro-batches per minibatch sum to the whole minibatch's gradient and metrics (masked sums over the
+    # global count, the aux mean scaled by 1/K): one iteration from the same state lands on the same learner
+    def aux_loss(aux, obs):
+        return jnp.mean(jnp.square(aux["mean"] - 0.3))
+
+    env = PointMassEnv(PointMassConfig(num_envs=CFG.num_envs))
+    out = []
+    for k in (1, 4):
+        cfg = dataclasses.replace(CFG, grad_chunks=k)
+        init_fn, it_fn = ppo.make_train_fns(env, _AuxToyActor(), ToyCritic(), cfg, sampler_cfg=SAMPLER,
+                                            aux_loss_fn=aux_loss)
+        ts, m = it_fn(init_fn(jax.random.PRNGKey(0)))
+        out.append(jax.device_get((ppo.learner_state(ts), m)))
+    (l1, m1), (l4, m4) = out
+    assert float(m1["loss/aux"]) > 1e-3 and float(m1["grad_norm/actor"]) > 0
+    for x, y in zip(jax.tree.leaves(l1), jax.tree.leaves(l4), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6)
+    for k in ("loss/total", "loss/aux", "loss/value", "kl", "clip_fraction", "grad_norm/actor", "lr/factor"):
+        np.testing.assert_allclose(m1[k], m4[k], rtol=1e-4, atol=1e-7, err_msg=k)
+    with pytest.raises(ValueError, match="divisible by grad_chunks = 7"):
+        ppo.make_train_fns(env, ToyActor(), ToyCritic(), dataclasses.replace(CFG, grad_chunks=7),
+                           sampler_cfg=SAMPLER)
+    with pytest.raises(ValueError, match="grad_chunks must be >= 1"):
+        dataclasses.replace(CFG, grad_chunks=0)

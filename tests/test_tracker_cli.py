@@ -51,6 +51,9 @@ def test_parse_flags(tmp_path):
     assert dataclasses.replace(cfg, iterations=1).iterations == 1
     with pytest.raises(SystemExit):
         tracker.parse(["--resume", str(tmp_path / "missing")])
+    assert tracker.parse(["--grad-chunks", "4"]).cfg.ppo.grad_chunks == 4 and cfg.ppo.grad_chunks == 1
+    with pytest.raises(SystemExit):
+        tracker.parse(["--grad-chunks", "0"])
 
 
 def _toy_build(cfg, devices=None, clip_order=None, grow=False, clips=("toy",), bins=(8,)):
@@ -129,8 +132,11 @@ def test_continue_from_learner_state_keeps_training_continuous(tmp_path, monkeyp
     assert manifest["extra"]["iteration"] == 12 and all(p["bytes"] <= tree_file.MAX_PART_BYTES
                                                         for p in manifest["parts"])
     saved = jax.device_get(ppo.learner_state(src_ts))
-    b = tracker.parse(["--continue", str(src), "--iterations", "20", "--out", str(tmp_path / "next")])
-    assert b.continue_from == src and b.cfg.ppo == cfg.ppo and b.cfg.iterations == 20
+    # --grad-chunks (memory only) may change on the way
+    b = tracker.parse(["--continue", str(src), "--iterations", "20", "--out", str(tmp_path / "next"),
+                       "--grad-chunks", "2"])
+    assert b.continue_from == src and b.cfg.iterations == 20 and b.cfg.ppo.grad_chunks == 2
+    assert dataclasses.replace(b.cfg.ppo, grad_chunks=1) == cfg.ppo
     seen = {}
     orig_load = tracker.load_learner
 

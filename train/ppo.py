@@ -205,6 +205,9 @@ def _parts(env: Any, actor_module: nn.Module, critic_module: nn.Module, cfg: PPO
             f"per-device samples num_envs/devices·rollout_len = {local_envs}·{cfg.rollout_len} = {n_local} "
             f"must be divisible by num_minibatches = {cfg.num_minibatches}"
         )
+    if (n_local // cfg.num_minibatches) % cfg.grad_chunks:
+        raise ValueError(f"minibatch size {n_local // cfg.num_minibatches} must be divisible by grad_chunks = "
+                         f"{cfg.grad_chunks}")
     return Parts(
         env=env, cfg=cfg, actor_module=actor_module, critic_module=critic_module, aux_loss_fn=aux_loss_fn,
         sampler_cfg=sampler_cfg, actor_tx=_optimizer(cfg, cfg.actor_lr), critic_tx=_optimizer(cfg, cfg.critic_lr),

@@ -51,13 +51,16 @@ class PPOConfig:
     obs_std_min: float = 1e-2
     normalizer_skip_keys: tuple[str, ...] = ()
     adam_eps: float = 1e-8
+    # micro-batches per minibatch whose gradients are summed (the same gradient, up to float rounding): the
+    # backward pass's activations shrink by this factor (the gpu Transformer's minibatch needs ~51 GiB at 1)
+    grad_chunks: int = 1
 
     def critic_lr_at(self, factor: jax.Array) -> jax.Array:
         """The critic's lr for the shared KL factor (see critic_lr_follows_kl)."""
         return self.critic_lr * factor if self.critic_lr_follows_kl else self.critic_lr * jnp.ones_like(factor)
 
     def __post_init__(self) -> None:
-        for name in ("num_envs", "rollout_len", "num_epochs", "num_minibatches"):
+        for name in ("num_envs", "rollout_len", "num_epochs", "num_minibatches", "grad_chunks"):
             if getattr(self, name) < 1:
                 raise ValueError(f"PPOConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not self.lr_min <= self.actor_lr <= self.lr_max:

@@ -151,18 +151,39 @@ def advantages(p: Parts, normalizer: norm_lib.NormalizerState, traj: dict[str, A
 Learner = tuple[Any, Any, Any, Any, jax.Array]  # actor params, critic params, their opt states, lr factor
 
 
+def minibatch_grads(p: Parts, ap: Any, cp: Any, mb: dict[str, Any]) -> tuple[tuple[Any, Any], dict]:
+    """This device's share of the global minibatch loss's gradients (actor, critic) and metrics, summed over
+    `grad_chunks` micro-batches: every term is a masked sum over the global count or (aux) a mean scaled by
+    1/(devices·chunks), so the sum is the whole minibatch's value while one chunk's activations are live."""
+    k = p.cfg.grad_chunks
+    denom = jnp.maximum(_psum(jnp.sum(mb["mask"])), 1.0)
+
+    def loss(a: Any, c: Any, batch: dict[str, Any]) -> tuple[jax.Array, dict[str, jax.Array]]:
+        return ppo_losses(a, c, batch, actor_apply=p.actor, critic_apply=p.critic, cfg=p.cfg,
+                          aux_loss_fn=p.aux_loss_fn, denom=denom, aux_scale=1.0 / (p.n_dev * k))
+
+    grad = jax.value_and_grad(loss, argnums=(0, 1), has_aux=True)
+    if k == 1:
+        (_, m), g = grad(ap, cp, mb)
+        return g, m
+    chunks = jax.tree.map(lambda x: x.reshape((k, x.shape[0] // k) + x.shape[1:]), mb)
+
+    def add(acc: Any, chunk: dict[str, Any]) -> tuple[Any, None]:
+        (_, m), g = grad(ap, cp, chunk)
+        return jax.tree.map(jnp.add, acc, (g, m)), None
+
+    first = jax.tree.map(lambda x: x[0], chunks)
+    zero = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(lambda: grad(ap, cp, first)))
+    (g, m), _ = jax.lax.scan(add, (zero[1], zero[0][1]), chunks)
+    return g, m
+
+
 def minibatch_step(p: Parts, carry: Learner, mb: dict[str, Any]) -> tuple[Learner, dict[str, jax.Array]]:
     """One SGD step on one minibatch: global loss share, psum'd grads, KL-adapted lr, two Adams."""
     cfg = p.cfg
     ap, cp, aos, cos, factor = carry
-    denom = jnp.maximum(_psum(jnp.sum(mb["mask"])), 1.0)
-
-    def loss(a: Any, c: Any) -> tuple[jax.Array, dict[str, jax.Array]]:
-        return ppo_losses(a, c, mb, actor_apply=p.actor, critic_apply=p.critic, cfg=cfg,
-                          aux_loss_fn=p.aux_loss_fn, denom=denom, aux_scale=1.0 / p.n_dev)
-
     # check_vma=False: grads w.r.t. the replicated params are per-device; the psum is explicit.
-    (_, m), (ga, gc) = jax.value_and_grad(loss, argnums=(0, 1), has_aux=True)(ap, cp)
+    (ga, gc), m = minibatch_grads(p, ap, cp, mb)
     ga, gc, m = _psum((ga, gc, m))
     factor = adapt_lr_factor(factor, m["kl"], cfg)
     ua, aos = p.actor_tx.update(ga, _set_lr(aos, cfg.actor_lr * factor), ap)

@@ -86,7 +86,7 @@ def save_learner(out: pathlib.Path, ts: Any, conf: dict, env_steps: int,
 
 def _without_batch_and_impl(conf: dict) -> dict:
     """A continued run may change the env count, the physics backend and its solver budget, the matmul dtype,
-    whether the critic's lr follows the KL factor, the update's epochs and minibatches, the optional
+    whether the critic's lr follows the KL factor, the update's epochs, minibatches and micro-batches, the optional
     joint-position reward, the sampler's
     difficulty measure and cap and the tilt and near-ground termination tests: none of them shapes the learner."""
     conf = json.loads(json.dumps(conf))
@@ -94,7 +94,8 @@ def _without_batch_and_impl(conf: dict) -> dict:
     conf.get("env", {}).pop("impl", None)
     conf.get("env", {}).pop("solver", None)  # the Newton budget (physics, like impl; absent in older runs)
     conf.get("net", {}).pop("dtype", None)
-    for k in ("critic_lr_follows_kl", "num_epochs", "num_minibatches"):  # the update's rule and --ppo-schedule
+    # the update's rule, --ppo-schedule, --grad-chunks
+    for k in ("critic_lr_follows_kl", "num_epochs", "num_minibatches", "grad_chunks"):
         conf.get("ppo", {}).pop(k, None)
     for k in ("joint_pos", "joint_pos_sigma"):  # the optional reward term (--joint-pos-reward): not the learner's shape
         conf.get("env", {}).get("reward", {}).pop(k, None)

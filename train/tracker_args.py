@@ -85,6 +85,9 @@ def build_parser(description: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--ppo-schedule", default=None, metavar="EPOCHS,MINIBATCHES",
                    help="the update's schedule per iteration (default 5,4: the paper's; e.g. 2,4 does 40 %% of "
                         "the update's arithmetic; also with --continue)")
+    p.add_argument("--grad-chunks", type=int, default=None, metavar="K",
+                   help="split each minibatch's backward pass into K summed micro-batches (the same gradient up "
+                        "to rounding, 1/K of the activation memory; default 1); also with --continue")
     p.add_argument("--checkpoint-every", type=int, default=None)
     p.add_argument("--out", default="runs/tracker")
     p.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR (its config.json)")
@@ -160,8 +163,8 @@ def _base_config(p: argparse.ArgumentParser, a: argparse.Namespace) -> tuple[Tra
     and --dtype, may change)."""
     src = a.resume or a.cont
     if src:
-        fixed = ("preset", "policy", "seed") + (("motions", "envs", "dtype") if a.resume else ())
-        given = [f"--{k}" for k in fixed if getattr(a, k) is not None]
+        fixed = ("preset", "policy", "seed") + (("motions", "envs", "dtype", "grad_chunks") if a.resume else ())
+        given = [f"--{k.replace('_', '-')}" for k in fixed if getattr(a, k) is not None]
         given += ["--vq-norm"] if a.vq_norm else []
         if given:
             p.error(f"{'--resume' if a.resume else '--continue'} takes its config from {src}/config.json; "
@@ -189,6 +192,10 @@ def _base_config(p: argparse.ArgumentParser, a: argparse.Namespace) -> tuple[Tra
             if cfg.policy != "vqvae":
                 p.error(f"--vq-norm is a setting of --policy vqvae, not of {cfg.policy!r}")
             cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, vq_norm=a.vq_norm))
+    if a.grad_chunks is not None:  # memory only: the same gradient (refused with --resume above)
+        if a.grad_chunks < 1:
+            p.error(f"--grad-chunks must be at least 1, got {a.grad_chunks}")
+        cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, grad_chunks=a.grad_chunks))
     return cfg, out
 
 
