@@ -90,6 +90,9 @@ def test_bench_ppo_schedule_flag():
     assert (base.ppo.num_epochs, base.ppo.num_minibatches) == (5, 4)  # the paper's schedule stays the preset
     assert dataclasses.replace(fast, ppo=base.ppo) == base
     assert bench.profile_name(fast, "bfloat16", "default") == "bfloat16_default_e2m8"
+    tf = bench.train_config(64, "jax", "gpu", "float32", policy="transformer", grad_chunks=4)
+    assert tf.ppo.grad_chunks == 4 and bench.profile_name(tf, "float32", "default") == \
+        "transformer_float32_default_e5m4k4"
 
 
 def test_bench_policy_flag_times_the_named_tracker_policy(capsys):

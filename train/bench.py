@@ -56,12 +56,14 @@ def _best(fn: Callable[[], Any], repeats: int) -> float:
 
 def train_config(num_envs: int, impl: str, preset: str, dtype: str, motions: Sequence[str] = (),
                  encoder_precision: str = "default",
-                 schedule: tuple[int, int] | None = None, policy: str = "ifsq") -> tracker.TrackerConfig:
+                 schedule: tuple[int, int] | None = None, policy: str = "ifsq",
+                 grad_chunks: int = 1) -> tracker.TrackerConfig:
     """The preset's tracker config of `policy` (train.tracker --policy) at this batch, impl and dtype;
-    `schedule` = (epochs, minibatches) replaces the preset's PPO schedule (train.tracker --ppo-schedule)."""
+    `schedule` = (epochs, minibatches) replaces the preset's PPO schedule (train.tracker --ppo-schedule),
+    `grad_chunks` its micro-batches (--grad-chunks)."""
     cfg = tracker.TrackerConfig.preset_config(preset, policy)
     net = dataclasses.replace(cfg.net, dtype=dtype, encoder_precision=encoder_precision)
-    ppo = dataclasses.replace(cfg.ppo, num_envs=num_envs)
+    ppo = dataclasses.replace(cfg.ppo, num_envs=num_envs, grad_chunks=grad_chunks)
     if schedule is not None:
         ppo = dataclasses.replace(ppo, num_epochs=schedule[0], num_minibatches=schedule[1])
     return dataclasses.replace(cfg, motions=tuple(motions), ppo=ppo, env=dataclasses.replace(cfg.env, impl=impl),
@@ -114,11 +116,11 @@ def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "flo
                 motions: Sequence[str] = (), log_every: int = 10, phases: bool = True,
                 encoder_precision: str = "default", init_policy: str | None = None,
                 profile: str | None = None, schedule: tuple[int, int] | None = None,
-                policy: str = "ifsq") -> dict:
+                policy: str = "ifsq", grad_chunks: int = 1) -> dict:
     """Env steps/s of the fused PPO iteration and the seconds of each phase (module docstring).
     `init_policy` (a run folder with policy.msgpack) starts from a trained actor, where the first-minibatch
     KL (rollout vs update forward pass of the same params) is worth reading."""
-    cfg = train_config(num_envs, impl, preset, dtype, motions, encoder_precision, schedule, policy)
+    cfg = train_config(num_envs, impl, preset, dtype, motions, encoder_precision, schedule, policy, grad_chunks)
     env, _, init_fn, iteration_fn, actor, _, *phase_fns = tracker.build(cfg, phases=phases)
     usage = tracker.code_usage_fn(actor, cfg)
     if init_policy:
@@ -151,6 +153,7 @@ def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "flo
                 kl_first_minibatch=float(m["kl/first_minibatch"]), kl=float(m["kl"]),
                 clip_fraction_first_minibatch=float(m["clip_fraction/first_minibatch"]),
                 rollout_len=cfg.ppo.rollout_len, epochs=cfg.ppo.num_epochs, minibatches=cfg.ppo.num_minibatches,
+                grad_chunks=grad_chunks,
                 env_steps_per_s=steps / iteration_s, iteration_s=iteration_s, compile_s=compile_s,
                 phase_s=phase_s, phase_fraction={k: v / sum(phase_s.values()) for k, v in phase_s.items()},
                 **sgd,
@@ -158,9 +161,10 @@ def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "flo
 
 
 def profile_name(cfg: tracker.TrackerConfig, dtype: str, encoder_precision: str) -> str:
-    """The --profile subfolder of one training line: dtype, encoder precision and PPO schedule."""
+    """The --profile subfolder of one training line: dtype, encoder precision, PPO schedule, micro-batches."""
     tag = "" if cfg.policy == "ifsq" else f"{cfg.policy}_"
-    return f"{tag}{dtype}_{encoder_precision}_e{cfg.ppo.num_epochs}m{cfg.ppo.num_minibatches}"
+    chunks = "" if cfg.ppo.grad_chunks == 1 else f"k{cfg.ppo.grad_chunks}"
+    return f"{tag}{dtype}_{encoder_precision}_e{cfg.ppo.num_epochs}m{cfg.ppo.num_minibatches}{chunks}"
 
 
 def _sgd_roofline(cost: dict, sgd_s: float | None) -> dict:
@@ -218,6 +222,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--no-phases", action="store_true", help="time the fused iteration only (3 fewer compiles)")
     p.add_argument("--ppo-schedule", nargs="+", type=parse_schedule, default=[None], metavar="E,M",
                    help="PPO schedules of the training line: EPOCHS,MINIBATCHES or 'preset' (default)")
+    p.add_argument("--grad-chunks", nargs="+", type=int, default=[1], metavar="K",
+                   help="micro-batches per minibatch of the training line (train.tracker --grad-chunks)")
     p.add_argument("--encoder-precision", nargs="+", default=["default"], choices=["highest", "default"])
     p.add_argument("--policy", nargs="+", default=["ifsq"], choices=list(POLICIES),
                    help="training lines of these tracker policies (train.tracker --policy; Tab. 4)")
@@ -250,12 +256,12 @@ def main(argv: list[str] | None = None) -> None:
                 env_rate = r["control_steps_per_s"]
                 r["ratio_to_raw"] = env_rate / raw["control_steps_per_s"]
                 print(json.dumps({**r, "device": device}), flush=True)
-            combos = [(pol, d, e, s) for pol in a.policy for s in a.ppo_schedule for d in a.dtype
-                      for e in a.encoder_precision]
-            for pol, dtype, enc, sched in combos if "train" in a.what else []:
+            combos = [(pol, d, e, s, k) for pol in a.policy for s in a.ppo_schedule for d in a.dtype
+                      for e in a.encoder_precision for k in a.grad_chunks]
+            for pol, dtype, enc, sched, k in combos if "train" in a.what else []:
                 r = bench_train(n, impl, preset, dtype, a.iterations, a.motions, phases=not a.no_phases,
                                 encoder_precision=enc, init_policy=a.init_policy, profile=a.profile,
-                                schedule=sched, policy=pol)
+                                schedule=sched, policy=pol, grad_chunks=k)
                 if raw is not None:
                     r["ratio_to_raw"] = r["env_steps_per_s"] / raw["control_steps_per_s"]
                 if env_rate is not None:
