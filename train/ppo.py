@@ -7,7 +7,9 @@ One iteration (`iteration_fn`, a single jitted program, no host round-trip):
      (heracles_jax.sampler); the new reset distribution is used from the next iteration on.
   3. GAE (compute_gae) over the rollout, bootstrapped with V(s_T).
   4. num_epochs × num_minibatches SGD steps (nested lax.scan) on shuffled (time, env) samples, with the
-     KL-adaptive learning rate, separate Adam optimizers for actor and critic, each grad-clipped.
+     KL-adaptive learning rate, separate Adam optimizers for actor and critic, each grad-clipped. With
+     grad_chunks = K a minibatch's gradient is summed over K micro-batches (a lax.scan): the same step at
+     1/K of the backward pass's live activations.
   5. the observation normalizer absorbs the rollout's observations. It is updated AFTER the SGD, so the
      policy optimised in an iteration sees exactly the normalization it collected its data with (the PPO
      ratio is exactly 1 at the first minibatch); the new statistics apply from the next rollout.
