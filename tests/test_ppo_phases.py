@@ -107,3 +107,16 @@ def test_bench_policy_flag_times_the_named_tracker_policy(capsys):
     with pytest.raises(SystemExit) as e:
         bench.main(["--what", "train", "--policy", "lstm"])
     assert e.value.code == 2 and "invalid choice: 'lstm'" in capsys.readouterr().err
+
+
+def test_update_memory_shrinks_with_grad_chunks():
+    # train.update_memory: XLA's analysis of one minibatch's gradient program; micro-batches divide the
+    # backward pass's live activations (not exactly by K: the params' gradients stay), and a K that does not
+    # divide the minibatch is named
+    from train import update_memory as um
+
+    one, four = um.update_memory("mlp", (1, 4), 64, "smoke")
+    assert one["minibatch"] == four["minibatch"] == 64 * 24 // 4
+    assert one["args_gib"] == four["args_gib"] and 0 < four["temp_gib"] < one["temp_gib"] / 2
+    with pytest.raises(ValueError, match="--grad-chunks 5 does not divide the minibatch of 384"):
+        um.update_memory("mlp", (5,), 64, "smoke")
