@@ -38,7 +38,7 @@ def test_unknown_config_key_is_an_error():
         tracker.config_from_dict(d)
 
 
-def test_parse_flags(tmp_path):
+def test_parse_flags(tmp_path, capsys):
     cfg, out, resume, overwrite, time_limit, _, grow = tracker.parse(
         ["--preset", "smoke", "--envs", "32", "--steps", "1000", "--impl", "jax", "--out", str(tmp_path / "r"),
          "--time-limit", "90"]
@@ -52,8 +52,10 @@ def test_parse_flags(tmp_path):
     with pytest.raises(SystemExit):
         tracker.parse(["--resume", str(tmp_path / "missing")])
     assert tracker.parse(["--grad-chunks", "4"]).cfg.ppo.grad_chunks == 4 and cfg.ppo.grad_chunks == 1
-    with pytest.raises(SystemExit):
-        tracker.parse(["--grad-chunks", "0"])
+    for bad in ("0", "7"):  # the smoke minibatch is 64 · 24 / 4 = 384 samples
+        with pytest.raises(SystemExit):
+            tracker.parse(["--grad-chunks", bad])
+        assert f"--grad-chunks {bad}: must be at least 1 and divide the minibatch of 384" in capsys.readouterr().err
 
 
 def _toy_build(cfg, devices=None, clip_order=None, grow=False, clips=("toy",), bins=(8,)):

@@ -148,6 +148,8 @@ def parse(argv: list[str] | None = None, description: str | None = None) -> Args
         cfg = dataclasses.replace(cfg, sampler=dataclasses.replace(cfg.sampler, cap=a.sampler_cap))
     if a.ppo_schedule is not None:
         cfg = _with_ppo_schedule(p, a, cfg)
+    if a.grad_chunks is not None:  # after --envs and --ppo-schedule, which set the minibatch it divides
+        cfg = _with_grad_chunks(p, a, cfg)
     if a.critic_lr_fixed and not a.resume:
         cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, critic_lr_follows_kl=False))
     if a.iterations is not None or a.steps is not None:
@@ -192,10 +194,6 @@ def _base_config(p: argparse.ArgumentParser, a: argparse.Namespace) -> tuple[Tra
             if cfg.policy != "vqvae":
                 p.error(f"--vq-norm is a setting of --policy vqvae, not of {cfg.policy!r}")
             cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, vq_norm=a.vq_norm))
-    if a.grad_chunks is not None:  # memory only: the same gradient (refused with --resume above)
-        if a.grad_chunks < 1:
-            p.error(f"--grad-chunks must be at least 1, got {a.grad_chunks}")
-        cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, grad_chunks=a.grad_chunks))
     return cfg, out
 
 
@@ -243,6 +241,16 @@ def _with_ppo_schedule(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: T
     except ValueError as e:
         p.error(f"--ppo-schedule {a.ppo_schedule!r}: {e} (expected EPOCHS,MINIBATCHES, e.g. 2,4)")
     return dataclasses.replace(cfg, ppo=ppo)
+
+
+def _with_grad_chunks(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
+    """`cfg` with --grad-chunks K as ppo.grad_chunks (memory only: the same gradient; refused with --resume
+    by `_base_config`); K must divide the minibatch."""
+    minibatch = cfg.ppo.num_envs * cfg.ppo.rollout_len // cfg.ppo.num_minibatches
+    if a.grad_chunks < 1 or minibatch % a.grad_chunks:
+        p.error(f"--grad-chunks {a.grad_chunks}: must be at least 1 and divide the minibatch of {minibatch:,} "
+                f"samples")
+    return dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, grad_chunks=a.grad_chunks))
 
 
 def _with_solver(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
