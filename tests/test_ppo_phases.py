@@ -118,5 +118,5 @@ def test_update_memory_shrinks_with_grad_chunks():
     one, four = um.update_memory("mlp", (1, 4), 64, "smoke")
     assert one["minibatch"] == four["minibatch"] == 64 * 24 // 4
     assert one["args_gib"] == four["args_gib"] and 0 < four["temp_gib"] < one["temp_gib"] / 2
-    with pytest.raises(ValueError, match="--grad-chunks 5 does not divide the minibatch of 384"):
+    with pytest.raises(ValueError, match="minibatch size 384 must be divisible by grad_chunks = 5"):
         um.update_memory("mlp", (5,), 64, "smoke")

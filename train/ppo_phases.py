@@ -172,9 +172,9 @@ def minibatch_grads(p: Parts, ap: Any, cp: Any, mb: dict[str, Any]) -> tuple[tup
         (_, m), g = grad(ap, cp, chunk)
         return jax.tree.map(jnp.add, acc, (g, m)), None
 
-    first = jax.tree.map(lambda x: x[0], chunks)
-    zero = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(lambda: grad(ap, cp, first)))
-    (g, m), _ = jax.lax.scan(add, (zero[1], zero[0][1]), chunks)
+    (_, m_like), g_like = jax.eval_shape(grad, ap, cp, jax.tree.map(lambda x: x[0], chunks))
+    zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), (g_like, m_like))
+    (g, m), _ = jax.lax.scan(add, zeros, chunks)
     return g, m
 
 

@@ -41,28 +41,25 @@ def _minibatch_like(obs: dict, action_dim: int, n: int) -> dict:
 
 def update_memory(policy: str, grad_chunks: Sequence[int], num_envs: int, preset: str = "gpu") -> list[dict]:
     """Per micro-batch count, the bytes of one minibatch's gradient program (temp = live intermediates,
-    args = params + minibatch)."""
+    args = params + minibatch). The trainer's own `ppo._parts` sizes the minibatch and refuses a K that
+    does not divide it."""
     cfg = TrackerConfig.preset_config(preset, policy)
-    n = num_envs * cfg.ppo.rollout_len // cfg.ppo.num_minibatches
-    for k in grad_chunks:
-        if k < 1 or n % k:
-            raise ValueError(f"--grad-chunks {k} does not divide the minibatch of {n:,} samples")
     lib, _ = default_library()
-    # the observations' shapes only (impl jax: the same observations as warp, and no warp-lang needed)
-    env, params = make_env(dataclasses.replace(cfg.env, impl="jax"), 2, cfg.generator, lib)
-    obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0), jnp.ones(env.num_bins) / env.num_bins, params).obs
+    # abstract shapes only (impl jax: the same observations as warp, and no warp-lang needed)
+    env, params = make_env(dataclasses.replace(cfg.env, impl="jax"), num_envs, cfg.generator, lib)
     actor, critic = networks.make_tracker_networks(cfg.net)
-    two = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), obs)
+    parts = {k: ppo._parts(env, actor, critic, dataclasses.replace(cfg.ppo, num_envs=num_envs, grad_chunks=k),
+                           make_aux_loss(cfg), cfg.sampler, 1) for k in grad_chunks}
+    obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0), jnp.ones(env.num_bins) / env.num_bins, params).obs
+    two = jax.tree.map(lambda s: jnp.zeros((2,) + s.shape[1:], s.dtype), obs)
     ap, cp = actor.init(jax.random.PRNGKey(1), two), critic.init(jax.random.PRNGKey(2), two)
-    parts = ppo._parts(env, actor, critic, dataclasses.replace(cfg.ppo, num_envs=2), make_aux_loss(cfg),
-                       cfg.sampler, 1)
     mesh, rows = Mesh(jax.devices()[:1], (ppo_phases.AXIS,)), []
-    for k in grad_chunks:
-        pk = dataclasses.replace(parts, cfg=dataclasses.replace(cfg.ppo, grad_chunks=k))
+    for k, pk in parts.items():
         fn = jax.shard_map(lambda a, c, b, pk=pk: ppo_phases.minibatch_grads(pk, a, c, b), mesh=mesh,
                            in_specs=(P(), P(), P()), out_specs=P(), check_vma=False)
-        mem = jax.jit(fn).lower(ap, cp, _minibatch_like(obs, cfg.net.action_dim, n)).compile().memory_analysis()
-        rows.append(dict(policy=policy, preset=preset, envs=num_envs, minibatch=n, grad_chunks=k,
+        batch = _minibatch_like(obs, cfg.net.action_dim, pk.mb_size)
+        mem = jax.jit(fn).lower(ap, cp, batch).compile().memory_analysis()
+        rows.append(dict(policy=policy, preset=preset, envs=num_envs, minibatch=pk.mb_size, grad_chunks=k,
                          temp_gib=mem.temp_size_in_bytes / 2**30, args_gib=mem.argument_size_in_bytes / 2**30,
                          device=jax.devices()[0].platform))
     return rows
