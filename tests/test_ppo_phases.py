@@ -118,5 +118,8 @@ def test_update_memory_shrinks_with_grad_chunks():
     one, four = um.update_memory("mlp", (1, 4), 64, "smoke")
     assert one["minibatch"] == four["minibatch"] == 64 * 24 // 4
     assert one["args_gib"] == four["args_gib"] and 0 < four["temp_gib"] < one["temp_gib"] / 2
+    # the same update in K pieces: the same arithmetic per sample (up to the K-way gradient sum)
+    assert four["mflop_per_sample"] == pytest.approx(one["mflop_per_sample"], rel=0.02)
+    assert one["kb_accessed_per_sample"] > 0 and one["dtype"] == "float32"
     with pytest.raises(ValueError, match="minibatch size 384 must be divisible by grad_chunks = 5"):
         um.update_memory("mlp", (5,), 64, "smoke")
