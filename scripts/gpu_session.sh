@@ -5,7 +5,8 @@
 # continued anywhere with `python -m train.tracker --continue DIR`. Runs live in $HJ (/tmp/hj): the next
 # call on the same warm machine resumes them exactly (`--resume`); a fresh machine continues the learner
 # state in $CONTINUE (default checkpoints/tracker).
-#   STAGES     any of: bench-warp bench-jax bench-train bench-brax bench-mj41 tracker baseline schedule generator gen-bg
+#   STAGES     any of: bench-warp bench-jax bench-train bench-policies bench-brax bench-mj41 tracker baseline schedule
+#              generator gen-bg
 #              mjx-push mjx-push-bg
 #              fidelity (default: tracker)
 #   ENVS       benchmark batch sizes (default "4096 16384");  IMPL  tracker impl (default warp)
@@ -21,6 +22,9 @@
 #   BENCH_MAIN_DTYPES / BENCH_DTYPES / BENCH_SCHEDULES  bench-train's main lines: dtypes (default float32, plus
 #              BENCH_DTYPES) × PPO schedules ("preset", "E,M": train.bench --ppo-schedule), in that order (the
 #              first is profiled); BENCH_PHASES=0 times the fused iteration only
+#   BENCH_POLICIES  bench-policies (issue #14): raw, env and each policy's fused training iteration alone on the
+#              card, one process (default "mlp transformer"; BENCH_GRAD_CHUNKS default 4, BENCH_POLICY_DTYPES
+#              default float32: one line per policy × K × dtype)
 #   BRAX_STEPS env-step budget of bench-brax, brax PPO and ours each (default 100000000); BRAX_IMPL its impl, BRAX_ENVS its batch,
 #              BRAX_LIMIT caps its seconds, BRAX_TRAINERS which run (default "brax ours"), BRAX_SEED_CURVE an
 #              earlier curve.csv to plot beside (the other trainer's rows from another machine)
@@ -157,6 +161,12 @@ for stage in ${STAGES:-tracker}; do
       timeout $(( $(left) - 30 )) python3 -m train.bench --envs ${ENVS:-4096 16384} --impl "$impl" \
         --what raw env --steps 20 ${BENCH_GRAPH_MODES:+--graph-modes $BENCH_GRAPH_MODES} > "$R/bench-$impl.log" 2>&1
       grep '^{' "$R/bench-$impl.log" | tee -a "$R/bench.jsonl" ;;
+    bench-policies)
+      timeout $(( $(left) - 30 )) python3 -m train.bench --envs 16384 --impl "${IMPL:-warp}" \
+        --motions data_cache/train_real.npz --what raw env train --steps 20 --no-phases \
+        --policy ${BENCH_POLICIES:-mlp transformer} --grad-chunks ${BENCH_GRAD_CHUNKS:-4} \
+        --dtype ${BENCH_POLICY_DTYPES:-float32} > "$R/bench-policies.log" 2>&1
+      grep '^{' "$R/bench-policies.log" | tee -a "$R/bench.jsonl" ;;
     bench-train)
       # raw + env + the training phase split (float32, TF32 encoder; BENCH_DTYPES=bfloat16 adds the bf16 heads'
       # split) with a profile of the update phase ($HJ/profile, train.profile_summary), then the fused iteration
