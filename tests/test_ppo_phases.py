@@ -41,6 +41,21 @@ def test_sgd_cost_counts_forward_and_backward_of_both_nets(phase_fns):
     assert cost["flops_source"] == "lowered"
 
 
+def test_sgd_cost_counts_every_micro_batch(phase_fns):
+    # --grad-chunks K runs one minibatch's gradient as a K-trip loop, whose body XLA counts once: the step's
+    # FLOPs and bytes per sample stay those of K = 1 (a count of the body alone would be 1/K of them)
+    init_fn, _, phases = phase_fns
+    ts = init_fn(jax.random.PRNGKey(0))
+    one = phases["sgd_cost"](ts)
+    env = PointMassEnv(PointMassConfig(num_envs=CFG.num_envs))
+    _, _, chunked = ppo.make_train_fns(env, ToyActor(), ToyCritic(), dataclasses.replace(CFG, grad_chunks=4),
+                                       sampler_cfg=SAMPLER, phases=True)
+    four = chunked["sgd_cost"](ts)
+    assert four["samples"] == one["samples"]
+    assert four["flops"] == pytest.approx(one["flops"], rel=0.05)
+    assert four["bytes_accessed"] == pytest.approx(one["bytes_accessed"], rel=0.5)
+
+
 def test_sgd_cost_falls_back_to_the_compiled_count(phase_fns, monkeypatch):
     # jax on a GPU (H100, 2026-12-21) gives no cost analysis of the lowered program: the compiled program's
     # count is used and flagged (it equals the lowered one on the CPU; on the GPU it misses cuBLAS GEMMs)

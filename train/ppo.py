@@ -194,6 +194,19 @@ def make_policy_fn(
 # ----------------------------------------------------------------------------------------------------
 
 
+def xla_cost(lowered: Any, compiled: Any, trips: int = 1) -> dict[str, Any]:
+    """XLA's cost analysis of one program: FLOPs of the lowered program (before the backend's passes, the
+    same on every backend: XLA:GPU's count of the compiled program misses the GEMMs it hands to cuBLAS,
+    jax-ml/jax#22249; the compiled count where jax gives none before them) and the bytes the compiled program
+    reads and writes. XLA counts a loop's body once: `trips` scales both for a program that is one loop run
+    that many times (the grad_chunks micro-batches of a minibatch; the work outside the loop is small)."""
+    first = lambda c: c[0] if isinstance(c, (list, tuple)) else c  # noqa: E731  (a dict, or a list of one)
+    cost, done = first(lowered.cost_analysis()), first(compiled.cost_analysis()) or {}
+    return {"flops": trips * float((cost or done).get("flops", float("nan"))),
+            "flops_source": "lowered" if cost else "compiled",
+            "bytes_accessed": trips * float(done.get("bytes accessed", 0.0))}
+
+
 def _parts(env: Any, actor_module: nn.Module, critic_module: nn.Module, cfg: PPOConfig,
            aux_loss_fn: AuxLossFn | None, sampler_cfg: sampler_lib.SamplerConfig, n_dev: int) -> Parts:
     if env.num_envs != cfg.num_envs:
@@ -325,16 +338,13 @@ def _phase_fns(p: Parts, specs: TrainState, shard: Callable, env_params: Any) ->
         Adam updates), on one device; nothing runs (shapes only). FLOPs from the program before the backend's
         passes, the same on every backend: XLA:GPU's count of the compiled program misses the GEMMs it hands to
         cuBLAS (jax-ml/jax#22249; 3.7 of the 9.5 MFLOP per sample of the gpu preset on an H200), XLA:CPU's
-        equals this one. Bytes from the compiled program (after fusion)."""
+        equals this one. Bytes from the compiled program (after fusion). Counted over all grad_chunks
+        micro-batches (`xla_cost`)."""
         data = jax.eval_shape(adv_j, *jax.eval_shape(roll_j, ts, env_params))
         mb = jax.tree.map(lambda x: jax.ShapeDtypeStruct((p.mb_size * p.n_dev,) + x.shape[1:], x.dtype), data)
         carry = (ts.actor_params, ts.critic_params, ts.actor_opt_state, ts.critic_opt_state, ts.lr_factor)
         lowered = step_j.lower(carry, mb)
-        first = lambda c: c[0] if isinstance(c, (list, tuple)) else c  # noqa: E731
-        cost, compiled = first(lowered.cost_analysis()), first(lowered.compile().cost_analysis()) or {}
-        source = "lowered" if cost else "compiled"  # jax on GPU may give no count before the backend's passes
-        return {"flops": float((cost or compiled).get("flops", float("nan"))), "flops_source": source,
-                "bytes_accessed": float(compiled.get("bytes accessed", 0.0)),
+        return {**xla_cost(lowered, lowered.compile(), trips=p.cfg.grad_chunks),
                 "samples": p.mb_size, "steps_per_iteration": p.cfg.num_epochs * p.cfg.num_minibatches}
 
     return {"rollout": lambda ts: roll_j(ts, env_params), "update": update_j, "advantages": adv_j,

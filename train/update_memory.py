@@ -38,11 +38,6 @@ from train.tracker_config import TrackerConfig
 from train.tracker_policies import POLICIES, make_aux_loss
 
 
-def _first(cost):
-    """jax gives one cost dict, or a list of one per program on some versions."""
-    return cost[0] if isinstance(cost, (list, tuple)) else cost
-
-
 def _minibatch_like(obs: dict, action_dim: int, n: int) -> dict:
     """Abstract minibatch of `n` samples: the observations' shapes and the stored rollout fields."""
     f32 = lambda *s: jax.ShapeDtypeStruct((n,) + s, jnp.float32)  # noqa: E731
@@ -75,13 +70,12 @@ def update_memory(policy: str, grad_chunks: Sequence[int], num_envs: int, preset
         batch = _minibatch_like(obs, cfg.net.action_dim, pk.mb_size)
         lowered = jax.jit(fn).lower(ap, cp, batch)
         compiled = lowered.compile()
-        mem, cost = compiled.memory_analysis(), _first(compiled.cost_analysis()) or {}
-        # XLA counts a loop's body once; the K micro-batches run it K times (the K-way sum outside is small)
-        flops = k * float((_first(lowered.cost_analysis()) or cost).get("flops", float("nan")))
+        mem, cost = compiled.memory_analysis(), ppo.xla_cost(lowered, compiled, trips=k)
         rows.append(dict(policy=policy, preset=preset, dtype=dtype, envs=num_envs, minibatch=pk.mb_size,
                          grad_chunks=k, temp_gib=mem.temp_size_in_bytes / 2**30,
-                         args_gib=mem.argument_size_in_bytes / 2**30, mflop_per_sample=flops / pk.mb_size / 1e6,
-                         kb_accessed_per_sample=k * float(cost.get("bytes accessed", 0.0)) / pk.mb_size / 1e3,
+                         args_gib=mem.argument_size_in_bytes / 2**30,
+                         mflop_per_sample=cost["flops"] / pk.mb_size / 1e6,
+                         kb_accessed_per_sample=cost["bytes_accessed"] / pk.mb_size / 1e3,
                          device=jax.devices()[0].platform))
     return rows
 
