@@ -77,6 +77,7 @@ class BMEncDecPolicy(nn.Module):
     quantizer: str = "vq"  # "vq" (learned codebook) | "ifsq"
     num_codes: int = 1024  # vq: codebook size K
     vq_norm: str = "none"  # vq: "l2" = encoder outputs and codes on the sphere of radius sqrt(d) (vq.sphere)
+    vq_groups: int = 1  # vq: G codebooks of K codes, one per d/G channels (vq.vq_quantize_groups)
     levels: int = 9  # ifsq: levels per channel
     height: bool = False  # "+H": the window's reference root heights join the encoder input
     action_dim: int = 29
@@ -98,7 +99,12 @@ class BMEncDecPolicy(nn.Module):
             precision=jax.lax.Precision.HIGHEST if self.encoder_precision == "highest" else None,
         )
         if self.quantizer == "vq":
-            self.codebook = self.param("codebook", nn.initializers.normal(1.0), (self.num_codes, self.latent_dim))
+            if self.vq_groups < 1 or self.latent_dim % self.vq_groups:
+                raise ValueError(f"BMEncDecPolicy.vq_groups ({self.vq_groups}) must be >= 1 and divide the latent "
+                                 f"width ({self.latent_dim})")
+            g = self.vq_groups  # one (K, d) codebook, or (G, K, d/G)
+            shape = (self.num_codes, self.latent_dim) if g == 1 else (g, self.num_codes, self.latent_dim // g)
+            self.codebook = self.param("codebook", nn.initializers.normal(1.0), shape)
         self.recon_decoder = _ReconDecoder(self.recon_hidden, activation=self.activation,
                                            layer_norm=self.layer_norm, dtype=self.dtype)
         self.action_decoder = MLP(
@@ -112,9 +118,13 @@ class BMEncDecPolicy(nn.Module):
         if self.quantizer == "ifsq":
             z_q, indices = ifsq_quantize(z_c, self.levels)
             return z_q, indices, {}
-        z_e, codebook = (vq.sphere(z_c), vq.sphere(self.codebook)) if self.vq_norm == "l2" else (z_c, self.codebook)
-        z_q, indices, e = vq.vq_quantize(z_e, codebook)
-        codebook_loss, commit_loss = vq.vq_losses(z_e, e)
+        g = self.vq_groups
+        z_e = z_c if g == 1 else z_c.reshape(z_c.shape[:-1] + (g, self.latent_dim // g))
+        z_e, codebook = (vq.sphere(z_e), vq.sphere(self.codebook)) if self.vq_norm == "l2" else (z_e, self.codebook)
+        z_q, indices, e = vq.vq_quantize(z_e, codebook) if g == 1 else vq.vq_quantize_groups(z_e, codebook)
+        codebook_loss, commit_loss = vq.vq_losses(z_e, e)  # per vector: (...), or (..., G) per group
+        if g > 1:
+            z_q, z_e = z_q.reshape(z_c.shape), z_e.reshape(z_c.shape)
         return z_q, indices, dict(vq_codebook=codebook_loss, vq_commit=commit_loss, z_e=z_e)
 
     def __call__(self, obs: Mapping[str, jax.Array]) -> tuple[jax.Array, jax.Array, dict[str, jax.Array]]:

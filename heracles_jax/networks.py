@@ -244,6 +244,8 @@ class TrackerNetConfig:
     tf_head_hidden: tuple[int, ...] = (512, 256, 128)  # action head on the aggregation token
     vq_codes: int = 1024  # VQ-VAE codebook size K
     vq_dim: int = 64  # VQ-VAE code / latent width
+    vq_groups: int = 1  # G > 1: G codebooks of vq_codes codes, one per vq_dim/G channels (product codes;
+    # heracles_jax/vq.py). 1 = the paper's single codebook, every preset
     vq_beta: float = 0.25  # commitment loss weight β (van den Oord et al.)
     # "l2": encoder outputs and codes on a sphere (heracles_jax/vq.py `sphere`; every preset); "none" = the
     # plain codebook, the default only so that a config written before the field existed loads as it trained
@@ -286,6 +288,9 @@ class TrackerNetConfig:
         if self.tf_dim % self.tf_heads:
             raise ValueError(f"TrackerNetConfig.tf_dim ({self.tf_dim}) must be a multiple of tf_heads "
                              f"({self.tf_heads})")
+        if self.vq_groups < 1 or self.vq_dim % self.vq_groups:
+            raise ValueError(f"TrackerNetConfig.vq_groups must be >= 1 and divide vq_dim ({self.vq_dim}); got "
+                             f"{self.vq_groups}")
         if not self.vq_beta >= 0:
             raise ValueError(f"TrackerNetConfig.vq_beta must be >= 0; got {self.vq_beta}")
         vq.check_norm(self.vq_norm, "TrackerNetConfig.vq_norm")
@@ -358,5 +363,6 @@ def _make_baseline_actor(cfg: TrackerNetConfig, act: Callable, dtype: Any) -> nn
     return baselines.BMEncDecPolicy(
         encoder_hidden=cfg.encoder_hidden, latent_dim=cfg.vq_dim if vqvae else cfg.latent_dim,
         recon_hidden=cfg.recon_hidden, action_hidden=cfg.action_hidden, quantizer="vq" if vqvae else "ifsq",
-        num_codes=cfg.vq_codes, vq_norm=cfg.vq_norm, levels=cfg.levels, height=not vqvae,
+        num_codes=cfg.vq_codes, vq_norm=cfg.vq_norm, vq_groups=cfg.vq_groups, levels=cfg.levels,
+        height=not vqvae,
         encoder_precision=cfg.encoder_precision, **common)

@@ -21,6 +21,12 @@ code is then the one of highest cosine similarity, both loss terms are 2·(1 −
 the quantized latent stays on the unit scale. Without it the encoder's outputs can grow away from the
 codebook faster than a gradient-trained codebook follows: the gpu-preset VQ-VAE of 2026-12-21 ended with
 encoder outputs of rms 47 against codes of rms 1.4 and an auxiliary loss of ~4,000 (README, issue #14).
+
+Grouped codes (`vq_quantize_groups`, TrackerNetConfig.vq_groups = G > 1; product quantization): the latent's
+d channels split into G groups of d/G, each quantized against its own codebook of K codes, so a frame carries
+G·log2 K bits instead of log2 K. The paper's VQ-VAE is one codebook (G = 1, every preset); G > 1 is this
+project's knob for the capacity question (train/quantizer_capacity.py). With "l2" each group lies on its own
+sphere of radius sqrt(d/G), so the whole latent still has norm sqrt(d).
 """
 
 from __future__ import annotations
@@ -68,6 +74,25 @@ def vq_quantize(z_e: jax.Array, codebook: jax.Array) -> tuple[jax.Array, jax.Arr
     e = jnp.take(codebook, indices, axis=0).astype(z_e.dtype)
     z_q = sg(e) + (z_e - sg(z_e))
     return z_q, indices, e
+
+
+def vq_quantize_groups(z_e: jax.Array, codebook: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """`vq_quantize` per group: z_e (..., G, d_g) against codebook (G, K, d_g), group g with codebook[g] ->
+    (z_q (..., G, d_g), indices (..., G), e (..., G, d_g))."""
+    if z_e.shape[-2] != codebook.shape[0] or z_e.shape[-1] != codebook.shape[-1]:
+        raise ValueError(f"grouped VQ: z_e (..., G, d_g) = {z_e.shape} does not match codebook (G, K, d_g) = "
+                         f"{codebook.shape}")
+    return jax.vmap(vq_quantize, in_axes=(-2, 0), out_axes=(-2, -1, -2))(z_e, codebook)
+
+
+def flat_code_indices(indices: jax.Array, num_codes: int, groups: int) -> jax.Array:
+    """Grouped indices (..., G) -> one index space of G·K codes (group g's code k is g·K + k), for
+    `code_usage` with G·K codes; groups = 1: the indices (...) unchanged."""
+    if groups == 1:
+        return indices
+    if indices.shape[-1] != groups:
+        raise ValueError(f"grouped VQ indices must end in the group axis ({groups}); got shape {indices.shape}")
+    return indices + num_codes * jnp.arange(groups, dtype=indices.dtype)
 
 
 def vq_losses(z_e: jax.Array, e: jax.Array) -> tuple[jax.Array, jax.Array]:

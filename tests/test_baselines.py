@@ -204,6 +204,55 @@ def test_straight_through_estimator_and_vq_loss_gradients():
     assert value == pytest.approx((1 + beta) * np.mean(diff**2), rel=1e-5)
 
 
+def test_grouped_quantizer_matches_numpy_per_group_and_passes_gradients_straight_through():
+    rng = np.random.default_rng(2)
+    z = rng.normal(size=(33, 3, 4)).astype(np.float32)  # 3 groups of 4 channels
+    cb = rng.normal(size=(3, 9, 4)).astype(np.float32)  # a codebook of 9 codes per group
+    z_q, idx, e = vq.vq_quantize_groups(jnp.asarray(z), jnp.asarray(cb))
+    assert z_q.shape == z.shape and idx.shape == (33, 3)
+    for g in range(3):
+        np.testing.assert_array_equal(np.asarray(idx[:, g]), _np_nearest(z[:, g].astype(np.float64), cb[g]))
+        np.testing.assert_array_equal(np.asarray(z_q[:, g]), cb[g][np.asarray(idx[:, g])])
+    gz = jnp.asarray(rng.normal(size=z.shape), jnp.float32)
+    dz, dcb = jax.vjp(lambda a, c: vq.vq_quantize_groups(a, c)[0], jnp.asarray(z), jnp.asarray(cb))[1](gz)
+    np.testing.assert_array_equal(np.asarray(dz), np.asarray(gz))
+    np.testing.assert_array_equal(np.asarray(dcb), 0.0)
+    flat = np.asarray(vq.flat_code_indices(idx, 9, 3))
+    np.testing.assert_array_equal(flat, np.asarray(idx) + 9 * np.arange(3))  # group g's codes at g·K + k
+    with pytest.raises(ValueError, match="does not match codebook"):
+        vq.vq_quantize_groups(jnp.asarray(z), jnp.asarray(cb[:2]))
+
+
+@pytest.mark.parametrize("vq_norm", ["none", "l2"])
+def test_grouped_vqvae_policy_codes_losses_and_usage(vq_norm):
+    cfg = _vqvae_smoke(vq_norm)
+    cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, vq_groups=2))  # vq_dim 8: 2 groups of 4
+    actor, _ = make_tracker_networks(cfg.net)
+    obs = _obs(jax.random.PRNGKey(9), cfg, batch=64)
+    params = actor.init(jax.random.PRNGKey(10), obs)
+    assert params["params"]["codebook"].shape == (2, cfg.net.vq_codes, 4)
+    _, _, aux = actor.apply(params, obs)
+    cb = np.asarray(params["params"]["codebook"], np.float64)
+    z = np.asarray(aux["z_c"], np.float64).reshape(64, 2, 4)
+    idx = np.asarray(aux["indices"])
+    assert idx.shape == (64, 2) and aux["z_q"].shape == (64, 8)
+    if vq_norm == "l2":
+        cb, z = _np_sphere(cb), _np_sphere(z)  # each group on its own sphere of radius sqrt(4)
+    e = np.stack([cb[g][idx[:, g]] for g in range(2)], axis=1)
+    for g in range(2):
+        np.testing.assert_array_equal(idx[:, g], _np_nearest(z[:, g], cb[g]))
+    np.testing.assert_allclose(np.asarray(aux["z_q"]), e.reshape(64, 8), rtol=1e-5, atol=1e-6)
+    r, t = np.asarray(aux["recon"]), np.asarray(obs["bm"])[:, None, :67]
+    expected = np.mean(((r - t) ** 2).sum(-1)) + (1 + cfg.net.vq_beta) * np.mean((e - z) ** 2)
+    assert float(tracker.make_aux_loss(cfg)(aux, obs)) == pytest.approx(expected, rel=1e-5)
+    stats = tracker_policies.code_stats(cfg, aux["indices"])
+    used = len(np.unique(idx[:, 0])) + len(np.unique(idx[:, 1]))
+    assert int(stats["vq/unique_codes"]) == used
+    assert float(stats["vq/fraction_used"]) == pytest.approx(used / (2 * cfg.net.vq_codes))
+    grads = jax.grad(lambda p: tracker.make_aux_loss(cfg)(actor.apply(p, obs)[2], obs))(params)
+    assert float(jnp.abs(grads["params"]["codebook"]).sum()) > 0  # the codebook loss reaches the codes
+
+
 @pytest.mark.parametrize("vq_norm", ["none", "l2"])
 def test_vqvae_aux_loss_is_recon_plus_codebook_plus_beta_commitment(vq_norm):
     cfg = _vqvae_smoke(vq_norm)
@@ -273,8 +322,13 @@ def test_cli_vq_norm_flag(tmp_path, capsys):
     assert a.cfg.net.vq_norm == "none"
     assert dataclasses.replace(a.cfg, net=dataclasses.replace(a.cfg.net, vq_norm="l2")) == \
         tracker.TrackerConfig.preset_config("gpu", "vqvae")  # the flag changes nothing else
+    a = tracker.parse(["--policy", "vqvae", "--preset", "gpu", "--vq-groups", "8", "--out", str(tmp_path)])
+    assert a.cfg.net.vq_groups == 8 and tracker.TrackerConfig.preset_config("paper", "vqvae").net.vq_groups == 1
     for argv, msg in ((["--policy", "mlp", "--vq-norm", "l2"], "--vq-norm is a setting of --policy vqvae"),
-                      (["--continue", str(tmp_path), "--vq-norm", "l2"], "--vq-norm cannot change it")):
+                      (["--continue", str(tmp_path), "--vq-norm", "l2"], "--vq-norm cannot change it"),
+                      (["--policy", "ifsq", "--vq-groups", "2"], "--vq-groups is a setting of --policy vqvae"),
+                      (["--policy", "vqvae", "--preset", "gpu", "--vq-groups", "3"], "must be >= 1 and divide vq_dim"),
+                      (["--continue", str(tmp_path), "--vq-groups", "2"], "--vq-groups cannot change it")):
         with pytest.raises(SystemExit):
             tracker.parse(argv + ["--out", str(tmp_path / "o")])
         assert msg in capsys.readouterr().err

@@ -61,6 +61,9 @@ def build_parser(description: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--vq-norm", choices=list(vq.NORMS), default=None,
                    help="--policy vqvae, new runs: the codebook on the sphere (l2, the presets') or plain (none, "
                         "the run that diverged; heracles_jax/vq.py)")
+    p.add_argument("--vq-groups", type=int, default=None,
+                   help="--policy vqvae, new runs: G codebooks, one per vq_dim/G latent channels (G·log2 K bits "
+                        "per frame; 1, the paper's single codebook, is every preset's)")
     p.add_argument("--joint-pos-reward", default=None, metavar="W[,SIGMA]",
                    help="add the joint-position term W·exp(-|q - q_ref|^2/SIGMA^2) to the reward (not in the paper's "
                         "Tab. 1a; SIGMA default 1 rad; W 0 = off; also with --continue)")
@@ -167,7 +170,7 @@ def _base_config(p: argparse.ArgumentParser, a: argparse.Namespace) -> tuple[Tra
     if src:
         fixed = ("preset", "policy", "seed") + (("motions", "envs", "dtype", "grad_chunks") if a.resume else ())
         given = [f"--{k.replace('_', '-')}" for k in fixed if getattr(a, k) is not None]
-        given += ["--vq-norm"] if a.vq_norm else []
+        given += (["--vq-norm"] if a.vq_norm else []) + (["--vq-groups"] if a.vq_groups is not None else [])
         if given:
             p.error(f"{'--resume' if a.resume else '--continue'} takes its config from {src}/config.json; "
                     f"{', '.join(given)} cannot change it")
@@ -190,11 +193,22 @@ def _base_config(p: argparse.ArgumentParser, a: argparse.Namespace) -> tuple[Tra
             cfg = dataclasses.replace(cfg, seed=a.seed)
         if a.dtype:
             cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, dtype=a.dtype))
-        if a.vq_norm:
-            if cfg.policy != "vqvae":
-                p.error(f"--vq-norm is a setting of --policy vqvae, not of {cfg.policy!r}")
-            cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, vq_norm=a.vq_norm))
+        cfg = _vq_flags(p, a, cfg)
     return cfg, out
+
+
+def _vq_flags(p: argparse.ArgumentParser, a: argparse.Namespace, cfg: TrackerConfig) -> TrackerConfig:
+    """--vq-norm / --vq-groups on a new --policy vqvae run."""
+    for flag, field, value in (("--vq-norm", "vq_norm", a.vq_norm), ("--vq-groups", "vq_groups", a.vq_groups)):
+        if value is None:
+            continue
+        if cfg.policy != "vqvae":
+            p.error(f"{flag} is a setting of --policy vqvae, not of {cfg.policy!r}")
+        try:
+            cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, **{field: value}))
+        except ValueError as e:
+            p.error(f"{flag} {value}: {e}")
+    return cfg
 
 
 def _refuse_with_resume(p: argparse.ArgumentParser, a: argparse.Namespace, flags: str) -> None:

@@ -48,7 +48,8 @@ def make_aux_loss(cfg: Any):
 
 def code_stats(cfg: Any, indices: jax.Array) -> dict[str, jax.Array]:
     if cfg.net.policy == "vqvae":
-        u = vq.code_usage(indices, cfg.net.vq_codes)
+        g, k = cfg.net.vq_groups, cfg.net.vq_codes  # grouped: usage over all G·K codes
+        u = vq.code_usage(vq.flat_code_indices(indices, k, g), g * k)
         return {"vq/fraction_used": u["fraction_used"], "vq/perplexity": u["perplexity"],
                 "vq/unique_codes": u["unique_codes"]}
     u = quant.code_usage(indices, cfg.net.levels)
