@@ -13,7 +13,10 @@ the identity], z-scored per feature over the training frames like the trackers' 
 constant anchor features are then 0 and carry nothing: the 58 joint features are the content). Every 10th clip
 is held out. `unexplained` = held-out squared error / the held-out frames' total variance in those units (0 is
 perfect, 1 is the mean); `bits` = the quantizer's capacity per frame (log2 K for one code of K, d·log2 L for
-iFSQ, G·log2 K for G groups of K codes). Writes results.json and results.md to --out.
+iFSQ, G·log2 K for G groups of K codes). `codes used` / `perplexity`: for a codebook, the fraction of its K
+codes (of all G·K when grouped) that the held-out frames select and the perplexity of that choice (grouped:
+over the G·K codes pooled); for iFSQ, the mean fraction of each channel's L levels in use and the perplexity
+of the whole frame's code. Writes results.json and results.md to --out.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ from train import tracker_policies
 # name -> (policy, TrackerNetConfig field overrides on the gpu preset)
 DEFAULT_VARIANTS = {
     "VQ-VAE K=1,024 (gpu preset)": ("vqvae", {}),
-    "VQ-VAE K=10,240 (paper's |C|)": ("vqvae", {"vq_codes": 10240}),
+    "VQ-VAE K=10,240 (the paper's codebook size)": ("vqvae", {"vq_codes": 10240}),
     "VQ-VAE 8 groups x K=1,024 (--vq-groups 8)": ("vqvae", {"vq_groups": 8}),
     "iFSQ BM d=32, L=9 (gpu preset)": ("ifsq_bm", {}),
 }
