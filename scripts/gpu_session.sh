@@ -50,7 +50,8 @@
 #              learner state (a changed recipe, e.g. the l2-normalized VQ-VAE codebook); BASE_MEM_<name> a
 #              memory share of its own (the gpu-preset transformer's fused iteration takes ~51 GiB at 16,384 envs,
 #              ~14 GiB with BASE_ARGS_transformer="--grad-chunks 4"); BASE_ARGS_<name>: flags of its fresh or
-#              continued run (a --resume takes them from its config.json)
+#              continued run (a --resume takes them from its config.json); the stage is skipped unless the card
+#              keeps BASE_WARP_GB (default 2) GB per run + 2 outside the shares (warp's CUDA graphs live there)
 set -u
 T0=$(date +%s); BUDGET=${BUDGET:-560}; HJ=${HJ:-/tmp/hj}
 left() { echo $(( BUDGET - ($(date +%s) - T0) )); }
@@ -227,6 +228,16 @@ for stage in ${STAGES:-tracker}; do
         wait "${sp#*:}"; echo "tracker_${sp%%:*} rc=$?"; grep -v '^\s*$' "$R/train_${sp%%:*}.log" | tail -n 4
       done ;;
     baseline)
+      # warp's CUDA graphs live outside JAX's pools: with 0.95 of an H100 in shares (4 GB left for 4 runs) two
+      # of four runs failed creating theirs (2026-12-22); 7 GB left for 3 runs on an H200 worked. Refuse before
+      # anything compiles unless the card keeps BASE_WARP_GB (default 2) per run + 2 GB outside the shares
+      shares=0 n=0; for b in ${BASELINES:?set BASELINES}; do m="BASE_MEM_$b"; shares="$shares + ${!m:-${BASE_MEM:-0.4}}"; n=$((n + 1)); done
+      card_mib=$(nvidia-smi --query-gpu=memory.total --format=csv,noheader,nounits 2>/dev/null | head -n 1)
+      if ! python3 -c "import sys; free = ${card_mib:-0} / 1024 * (1 - ($shares)); need = ${BASE_WARP_GB:-2} * $n + 2
+print(f'baseline: {$n} runs, memory shares {($shares):.2f} leave {free:.1f} GB of the card outside them; warp needs {need:.0f} GB')
+sys.exit(0 if free >= need else 1)"; then
+        echo "baseline: refused (lower BASE_MEM / BASE_MEM_<name>, or set BASE_WARP_GB)"; continue
+      fi
       tl=$(( $(left) - ${RESERVE:-45} )); pids=()
       for b in ${BASELINES:?set BASELINES}; do
         d="$HJ/tracker_$b"
