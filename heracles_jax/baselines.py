@@ -99,9 +99,7 @@ class BMEncDecPolicy(nn.Module):
             precision=jax.lax.Precision.HIGHEST if self.encoder_precision == "highest" else None,
         )
         if self.quantizer == "vq":
-            if self.vq_groups < 1 or self.latent_dim % self.vq_groups:
-                raise ValueError(f"BMEncDecPolicy.vq_groups ({self.vq_groups}) must be >= 1 and divide the latent "
-                                 f"width ({self.latent_dim})")
+            vq.check_groups(self.vq_groups, self.latent_dim, "BMEncDecPolicy.vq_groups")
             g = self.vq_groups  # one (K, d) codebook, or (G, K, d/G)
             shape = (self.num_codes, self.latent_dim) if g == 1 else (g, self.num_codes, self.latent_dim // g)
             self.codebook = self.param("codebook", nn.initializers.normal(1.0), shape)

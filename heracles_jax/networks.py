@@ -288,9 +288,7 @@ class TrackerNetConfig:
         if self.tf_dim % self.tf_heads:
             raise ValueError(f"TrackerNetConfig.tf_dim ({self.tf_dim}) must be a multiple of tf_heads "
                              f"({self.tf_heads})")
-        if self.vq_groups < 1 or self.vq_dim % self.vq_groups:
-            raise ValueError(f"TrackerNetConfig.vq_groups must be >= 1 and divide vq_dim ({self.vq_dim}); got "
-                             f"{self.vq_groups}")
+        vq.check_groups(self.vq_groups, self.vq_dim, "TrackerNetConfig.vq_groups")
         if not self.vq_beta >= 0:
             raise ValueError(f"TrackerNetConfig.vq_beta must be >= 0; got {self.vq_beta}")
         vq.check_norm(self.vq_norm, "TrackerNetConfig.vq_norm")

@@ -59,6 +59,12 @@ def check_norm(norm: str, what: str) -> None:
         raise ValueError(f"{what} must be {' or '.join(map(repr, NORMS))}; got {norm!r}")
 
 
+def check_groups(groups: int, dim: int, what: str) -> None:
+    """A clear ValueError naming `what` unless `groups` >= 1 divides the latent width `dim`."""
+    if groups < 1 or dim % groups:
+        raise ValueError(f"{what} ({groups}) must be >= 1 and divide the latent width ({dim})")
+
+
 def sphere(x: jax.Array, eps: float = 1e-6) -> jax.Array:
     """x (..., d) projected onto the sphere of radius sqrt(d): sqrt(d) · x / max(||x||, eps)."""
     x = x.astype(jnp.float32)

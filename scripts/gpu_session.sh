@@ -55,6 +55,7 @@
 set -u
 T0=$(date +%s); BUDGET=${BUDGET:-560}; HJ=${HJ:-/tmp/hj}
 left() { echo $(( BUDGET - ($(date +%s) - T0) )); }
+base_mem() { local m="BASE_MEM_$1"; echo "${!m:-${BASE_MEM:-0.4}}"; }  # a baseline's memory share
 mkdir -p "$HJ" "$OUT/res"
 R="$OUT/res"
 touch "$HJ/.call_start"  # runs not written to during this call are not packed again
@@ -231,7 +232,7 @@ for stage in ${STAGES:-tracker}; do
       # warp's CUDA graphs live outside JAX's pools: with 0.95 of an H100 in shares (4 GB left for 4 runs) two
       # of four runs failed creating theirs (2026-12-22); 7 GB left for 3 runs on an H200 worked. Refuse before
       # anything compiles unless the card keeps BASE_WARP_GB (default 2) per run + 2 GB outside the shares
-      shares=0 n=0; for b in ${BASELINES:?set BASELINES}; do m="BASE_MEM_$b"; shares="$shares + ${!m:-${BASE_MEM:-0.4}}"; n=$((n + 1)); done
+      shares=0 n=0; for b in ${BASELINES:?set BASELINES}; do shares="$shares + $(base_mem "$b")"; n=$((n + 1)); done
       card_mib=$(nvidia-smi --query-gpu=memory.total --format=csv,noheader,nounits 2>/dev/null | head -n 1)
       if ! python3 -c "import sys; free = ${card_mib:-0} / 1024 * (1 - ($shares)); need = ${BASE_WARP_GB:-2} * $n + 2
 print(f'baseline: {$n} runs, memory shares {($shares):.2f} leave {free:.1f} GB of the card outside them; warp needs {need:.0f} GB')
@@ -247,8 +248,7 @@ sys.exit(0 if free >= need else 1)"; then
           a=(--continue "checkpoints/tracker_$b" --out "$d" ${extra[@]+"${extra[@]}"})
         else a=(--preset gpu --policy "$b" --motions data_cache/train_real.npz --impl "${IMPL:-warp}" --out "$d"
                 ${extra[@]+"${extra[@]}"}); fi
-        mem="BASE_MEM_$b"; mem=${!mem:-${BASE_MEM:-0.4}}  # BASE_MEM_transformer=0.6: a share of its own
-        XLA_PYTHON_CLIENT_MEM_FRACTION=$mem timeout $(( tl + 40 )) python3 -m train.tracker "${a[@]}" \
+        XLA_PYTHON_CLIENT_MEM_FRACTION=$(base_mem "$b") timeout $(( tl + 40 )) python3 -m train.tracker "${a[@]}" \
           --iterations "${BASE_ITERS:-643}" --time-limit "$tl" >> "$R/train_$b.log" 2>&1 &
         pids+=($!)
       done

@@ -327,7 +327,8 @@ def test_cli_vq_norm_flag(tmp_path, capsys):
     for argv, msg in ((["--policy", "mlp", "--vq-norm", "l2"], "--vq-norm is a setting of --policy vqvae"),
                       (["--continue", str(tmp_path), "--vq-norm", "l2"], "--vq-norm cannot change it"),
                       (["--policy", "ifsq", "--vq-groups", "2"], "--vq-groups is a setting of --policy vqvae"),
-                      (["--policy", "vqvae", "--preset", "gpu", "--vq-groups", "3"], "must be >= 1 and divide vq_dim"),
+                      (["--policy", "vqvae", "--preset", "gpu", "--vq-groups", "3"],
+                       "vq_groups (3) must be >= 1 and divide the latent width (64)"),
                       (["--continue", str(tmp_path), "--vq-groups", "2"], "--vq-groups cannot change it")):
         with pytest.raises(SystemExit):
             tracker.parse(argv + ["--out", str(tmp_path / "o")])

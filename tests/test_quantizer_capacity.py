@@ -5,6 +5,7 @@ import types
 
 import jax
 import numpy as np
+import pytest
 
 from heracles_jax import baselines, networks
 from train import quantizer_capacity as qc
@@ -50,4 +51,18 @@ def test_fit_learns_and_a_one_code_quantizer_carries_less_than_ifsq():
         assert 0.0 < m["unexplained"] < 0.9  # better than predicting the mean (1.0)
     assert rows["ifsq_bm"]["unexplained"] < 0.5 * rows["vqvae"]["unexplained"]
     assert 0.0 < rows["vqvae"]["vq/fraction_used"] <= 1.0
-    assert "held-out L_rec" in qc.markdown(rows) and "vqvae" in qc.markdown(rows)
+    md = qc.markdown(rows).splitlines()
+    assert len(md) == 4 and md[2].startswith("| vqvae | 4.0 |")
+    assert f"| {rows['ifsq_bm']['unexplained']:.3f} |" in md[3]
+
+
+def test_capacity_module_is_the_trackers_actor_without_heights_and_refuses_other_policies(capsys):
+    net = networks.TrackerNetConfig.smoke("ifsq_bm")
+    module = qc.capacity_module(net)
+    assert module.height is False and module.quantizer == "ifsq"
+    assert module.clone(height=True) == networks.make_tracker_networks(net)[0]  # all else the tracker's
+    with pytest.raises(ValueError, match="policy 'mlp' has no BM encoder"):
+        qc.capacity_module(networks.TrackerNetConfig.smoke("mlp"))
+    with pytest.raises(SystemExit):
+        qc.main(["--motions", "none.npz", "--out", "o", "--only", "iFSQ"])
+    assert "--only: no variant named 'iFSQ'" in capsys.readouterr().err

@@ -58,12 +58,13 @@ def reference_features(lib) -> tuple[np.ndarray, np.ndarray]:
 
 
 def capacity_module(net: networks.TrackerNetConfig) -> baselines.BMEncDecPolicy:
-    """The tracker's BMEncDecPolicy for `net` without the "+H" heights (one target for every quantizer)."""
-    vqvae = net.policy == "vqvae"
-    return baselines.BMEncDecPolicy(
-        encoder_hidden=net.encoder_hidden, latent_dim=net.vq_dim if vqvae else net.latent_dim,
-        recon_hidden=net.recon_hidden, action_hidden=(8,), quantizer="vq" if vqvae else "ifsq",
-        num_codes=net.vq_codes, vq_norm=net.vq_norm, vq_groups=net.vq_groups, levels=net.levels, height=False)
+    """The tracker's own actor for `net` (vqvae or ifsq_bm) without the "+H" heights (one target for every
+    quantizer); its action decoder's output is unused, and jit drops it."""
+    actor, _ = networks.make_tracker_networks(net)
+    if not isinstance(actor, baselines.BMEncDecPolicy):
+        raise ValueError(f"quantizer capacity: policy {net.policy!r} has no BM encoder–quantizer–decoder "
+                         f"(vqvae or ifsq_bm)")
+    return actor.clone(height=False)
 
 
 def capacity_bits(net: networks.TrackerNetConfig) -> float:
@@ -92,8 +93,8 @@ def fit(net: networks.TrackerNetConfig, train_x: np.ndarray, test_x: np.ndarray,
         return aux_loss(aux, None), aux
 
     @jax.jit
-    def step(p, o, k):
-        x = jnp.asarray(train_x)[jax.random.randint(k, (batch,), 0, train_x.shape[0])]
+    def step(p, o, k, frames):
+        x = frames[jax.random.randint(k, (batch,), 0, frames.shape[0])]
         (loss, _), g = jax.value_and_grad(loss_fn, has_aux=True)(p, x)
         upd, o = opt.update(g, o, p)
         return optax.apply_updates(p, upd), o, loss
@@ -104,13 +105,15 @@ def fit(net: networks.TrackerNetConfig, train_x: np.ndarray, test_x: np.ndarray,
         err = jnp.sum(jnp.square(aux["recon"] - aux["recon_target"]), axis=(-1, -2))
         return jnp.mean(err), tracker_policies.code_stats(cfg, aux["indices"])
 
+    train_j, test_j = jnp.asarray(train_x), jnp.asarray(test_x)  # arguments, not constants folded into the jit
     state, t0 = (params, opt.init(params)), time.time()
     for i in range(1, steps + 1):
-        state = step(*state, jax.random.fold_in(k_data, i))[:2]
-        if i % log_every == 0 or i == steps:
-            err, _ = evaluate(state[0], jnp.asarray(test_x))
+        state = step(*state, jax.random.fold_in(k_data, i), train_j)[:2]
+        if i % log_every == 0 and i < steps:
+            err, _ = evaluate(state[0], test_j)
             print(f"  [{i}/{steps}] held-out L_rec {float(err):.3f}  {time.time() - t0:.0f} s", flush=True)
-    err, stats = evaluate(state[0], jnp.asarray(test_x))
+    err, stats = evaluate(state[0], test_j)
+    print(f"  [{steps}/{steps}] held-out L_rec {float(err):.3f}  {time.time() - t0:.0f} s", flush=True)
     total_var = float(np.sum(np.var(test_x, axis=0)))
     return dict(held_out_l_rec=float(err), unexplained=float(err) / total_var, bits=capacity_bits(net),
                 **{k: float(v) for k, v in stats.items() if np.ndim(v) == 0}, seconds=time.time() - t0)
@@ -146,6 +149,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", nargs="*", default=None, help="a subset of the variant names")
     a = ap.parse_args(argv)
+    unknown = sorted(set(a.only or ()) - set(DEFAULT_VARIANTS))
+    if unknown:
+        ap.error(f"--only: no variant named {', '.join(map(repr, unknown))}; the variants are "
+                 f"{', '.join(map(repr, DEFAULT_VARIANTS))}")
     lib, _ = load_motions(a.motions)
     train_x, test_x = normalized_split(*reference_features(lib))
     print(f"{train_x.shape[0]} training / {test_x.shape[0]} held-out frames")
