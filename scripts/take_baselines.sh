@@ -33,7 +33,10 @@ for js in "$tmp"/*_learner.json; do
   for f in "$tmp/${name}"_learner.*; do cp "$f" "$d/learner.${f##*_learner.}"; done
   cp "$res/metrics.csv" "$res/config.json" "$d/"; [ -f "$res/curves.png" ] && cp "$res/curves.png" "$d/"
   chmod 644 "$d"/*
-  it=$(tail -n 1 "$d/metrics.csv" | cut -d, -f1); it=${it%.*}
+  # the learner state's own iteration, not metrics.csv's last row: a call cut off while the run wrote its
+  # final state returns the previous learner beside fresh rows (2026-12-22: rows to 643, learner at 625).
+  # Rows past it go (a --continue would drop them too) and the curves are drawn again from the rest
+  it=$("$PY" -m train.learner_sync "$d")
   target=$("$PY" -c "import json, sys; print(json.load(open(sys.argv[1]))['iterations'])" "$d/config.json")
   echo "$name: iteration $it of $target"; summary+=("$name $it/$target")
   if [ "$it" -ge "$target" ]; then "$PY" -m train.export_policy "$d"; fi

@@ -264,10 +264,12 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
             if not quiet:
                 print(_progress(row, done, cfg, start, steps_per_it, now - t_start), flush=True)
         if done % cfg.checkpoint_every == 0 or done == cfg.iterations or out_of_time:
-            if checkpoint.latest_step(ckpt_dir) != done:
-                checkpoint.save(ckpt_dir, done, ts, conf)
+            # the small portable files first (learner state, deploy file: seconds), the full state (with the
+            # envs': 1.4 GB at 16,384 envs) last, so a call cut off while it writes still returns them
             save_learner(out, ts, conf, steps0 + (done - start) * steps_per_it, meta.clip_names)
             export(out, ts, cfg, meta)
+            if checkpoint.latest_step(ckpt_dir) != done:
+                checkpoint.save(ckpt_dir, done, ts, conf)
         if out_of_time:
             print(f"time limit {time_limit:.0f} s reached at iteration {done}: checkpoint and learner state "
                   f"written; continue with --resume {out} (same machine) or --continue {out}", flush=True)
