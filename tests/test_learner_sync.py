@@ -49,3 +49,34 @@ def test_missing_files_are_named(tmp_path):
     tree_file.save_tree(tmp_path, learner_sync.LEARNER, {"w": np.zeros(1)}, {}, extra={})
     with pytest.raises(ValueError, match="names no iteration"):
         learner_sync.sync(tmp_path)
+
+
+def test_take_baselines_takes_the_learner_states_iteration_not_the_logs(tmp_path):
+    """scripts/take_baselines.sh on a call's files whose metrics ran past the returned learner state: the folder
+    gets the learner, the log cut back to it, and no deploy file (the run is short of its target)."""
+    import json
+    import os
+    import pathlib
+    import subprocess
+    import sys
+    import tarfile
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    files, work = tmp_path / "files", tmp_path / "work"
+    run = tmp_path / "res" / "tracker_mlp"
+    _folder(run, 20, [10, 20, 30])
+    (run / "config.json").write_text(json.dumps({"policy": "mlp", "iterations": 40}))
+    files.mkdir()
+    for f in run.glob("learner.*"):
+        f.rename(files / f"mlp_{f.name}")
+    with tarfile.open(files / "results.tar.gz", "w:gz") as tar:
+        tar.add(run, arcname="tracker_mlp")
+    work.mkdir()
+    env = {**os.environ, "PY": sys.executable, "PYTHONPATH": str(root)}
+    done = subprocess.run(["bash", str(root / "scripts/take_baselines.sh"), str(files)], cwd=work, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "mlp: iteration 20 of 40" in done.stdout and "dropped 1 metrics rows" in done.stderr
+    d = work / "checkpoints/tracker_mlp"
+    assert _iterations(d) == [10.0, 20.0]
+    assert learner_sync.learner_iteration(d) == 20 and not (d / "policy.msgpack").exists()
