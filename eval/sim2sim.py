@@ -72,8 +72,9 @@ def _policy_kind(path: pathlib.Path) -> str:
         return "ifsq"
 
 
-def default_methods(ckpt_dir: str | pathlib.Path) -> list[MethodSpec]:
-    """Methods from a checkpoints folder (see the module docstring); [] when it has no tracker."""
+def default_methods(ckpt_dir: str | pathlib.Path, log=None) -> list[MethodSpec]:
+    """Methods from a checkpoints folder (see the module docstring); [] when it has no tracker. A baseline
+    folder still in training (a learner state, no deploy file) is left out with a note through `log`."""
     d = pathlib.Path(ckpt_dir)
     trk = d / "tracker" / "policy.msgpack"
     out: list[MethodSpec] = []
@@ -81,6 +82,8 @@ def default_methods(ckpt_dir: str | pathlib.Path) -> list[MethodSpec]:
         base = d / f"tracker_{kind}" / "policy.msgpack"
         if kind != "ifsq" and base.is_file():
             out.append(MethodSpec(row, str(base)))
+        elif kind != "ifsq" and log is not None and (base.parent / "learner.json").is_file():
+            log(f"note: row {row!r} left out: {_why_untrained(str(base.parent))}")
     if not trk.is_file():
         return out
     out.append(MethodSpec(ROW_NAMES.get(_policy_kind(trk), _policy_kind(trk)), str(trk)))
@@ -270,7 +273,7 @@ def given_methods(args: argparse.Namespace) -> tuple[list[MethodSpec], str]:
         with cli.bad_input(ValueError):
             methods, source = [parse_method(m) for m in args.method], "command line"
     else:
-        methods = default_methods(args.checkpoints)
+        methods = default_methods(args.checkpoints, log=print)
         methods = select_rows(methods, args.rows, args.checkpoints) if methods else []
         source = f"checkpoints in {args.checkpoints}"
     return with_solver(methods, args.solver), source

@@ -130,3 +130,16 @@ def test_sim2sim_writes_tables(ckpts, tmp_path):
     assert os.getpid() not in {r["pid"] for r in two}
     keys = ("cr", "joint_err", "height_err", "ori_err", "linvel_err", "simulated", "pushes")
     assert [[r[k] for k in keys] for r in one] == [[r[k] for k in keys] for r in two]
+
+
+def test_default_rows_leave_out_a_baseline_still_in_training_with_a_note(ckpts, tmp_path):
+    d = tmp_path / "ck"
+    d.mkdir()
+    (d / "tracker").symlink_to(ckpts / "tracker", target_is_directory=True)
+    (d / "tracker_transformer").mkdir()
+    (d / "tracker_transformer" / "learner.json").write_text("{}")
+    (d / "tracker_mlp").mkdir()  # an empty folder is no row and no note
+    notes = []
+    ms = sim2sim.default_methods(d, log=notes.append)
+    assert [m.name for m in ms] == ["iFSQ"]
+    assert len(notes) == 1 and "'Transformer' left out" in notes[0] and "train.export_policy" in notes[0]
