@@ -79,10 +79,12 @@ def default_methods(ckpt_dir: str | pathlib.Path, log=None) -> list[MethodSpec]:
     trk = d / "tracker" / "policy.msgpack"
     out: list[MethodSpec] = []
     for kind, row in ROW_NAMES.items():  # the trained baselines of Tab. 4, MLP first (the relative changes)
+        if kind == "ifsq":  # the shipped tracker's row, below
+            continue
         base = d / f"tracker_{kind}" / "policy.msgpack"
-        if kind != "ifsq" and base.is_file():
+        if base.is_file():
             out.append(MethodSpec(row, str(base)))
-        elif kind != "ifsq" and log is not None and (base.parent / "learner.json").is_file():
+        elif log is not None and (base.parent / "learner.json").is_file():
             log(f"note: row {row!r} left out: {_why_untrained(str(base.parent))}")
     if not trk.is_file():
         return out

@@ -8,10 +8,11 @@ import pytest
 
 from heracles_jax import runlog, tree_file
 from train import learner_sync
+from train.tracker import LEARNER
 
 
 def _folder(tmp_path, learner_it, rows):
-    tree_file.save_tree(tmp_path, learner_sync.LEARNER, {"w": np.zeros(3)}, {"preset": "smoke"},
+    tree_file.save_tree(tmp_path, LEARNER, {"w": np.zeros(3)}, {"preset": "smoke"},
                         extra={"iteration": learner_it})
     log = runlog.CsvLog(tmp_path / "metrics.csv", tensorboard=False)
     for it in rows:
@@ -43,10 +44,10 @@ def test_a_consistent_folder_is_left_as_it_is(tmp_path):
 def test_missing_files_are_named(tmp_path):
     with pytest.raises(FileNotFoundError, match="learner.json"):
         learner_sync.sync(tmp_path)
-    tree_file.save_tree(tmp_path, learner_sync.LEARNER, {"w": np.zeros(1)}, {}, extra={"iteration": 3})
+    tree_file.save_tree(tmp_path, LEARNER, {"w": np.zeros(1)}, {}, extra={"iteration": 3})
     with pytest.raises(FileNotFoundError, match="metrics.csv"):
         learner_sync.sync(tmp_path)
-    tree_file.save_tree(tmp_path, learner_sync.LEARNER, {"w": np.zeros(1)}, {}, extra={})
+    tree_file.save_tree(tmp_path, LEARNER, {"w": np.zeros(1)}, {}, extra={})
     with pytest.raises(ValueError, match="names no iteration"):
         learner_sync.sync(tmp_path)
 

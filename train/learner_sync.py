@@ -15,17 +15,8 @@ import argparse
 import pathlib
 import sys
 
-from heracles_jax import runlog, tree_file
-from train.tracker import CURVES, LEARNER
-
-
-def learner_iteration(folder: str | pathlib.Path) -> int:
-    """The iteration the folder's learner state was saved at (its manifest's extra.iteration)."""
-    manifest = tree_file.read_manifest(folder, LEARNER)
-    it = manifest.get("extra", {}).get("iteration")
-    if not isinstance(it, int):
-        raise ValueError(f"{pathlib.Path(folder) / (LEARNER + '.json')} names no iteration (extra.iteration)")
-    return it
+from heracles_jax import runlog
+from train.tracker import CURVES, learner_iteration
 
 
 def sync(folder: str | pathlib.Path, curves: tuple[str, ...] = (), title: str = "") -> tuple[int, int]:
@@ -37,11 +28,11 @@ def sync(folder: str | pathlib.Path, curves: tuple[str, ...] = (), title: str = 
     if not csv_path.is_file():
         raise FileNotFoundError(f"{csv_path} does not exist (a learner state without its curves)")
     log = runlog.CsvLog(csv_path, resume=True, tensorboard=False)
-    before = len(log.read()["iteration"])
-    log.truncate("iteration", it)
-    dropped = before - len(log.read()["iteration"])
-    if dropped and curves:
-        runlog.plot_curves(csv_path, folder / "curves.png", "env_steps", curves, title)
+    dropped = int((log.read()["iteration"] > it).sum())
+    if dropped:  # rewritten only when rows go
+        log.truncate("iteration", it)
+        if curves:
+            runlog.plot_curves(csv_path, folder / "curves.png", "env_steps", curves, title)
     return it, dropped
 
 

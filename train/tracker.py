@@ -84,6 +84,16 @@ def save_learner(out: pathlib.Path, ts: Any, conf: dict, env_steps: int,
                                       "clip_names": list(clip_names)})
 
 
+def learner_iteration(folder: pathlib.Path, manifest: dict | None = None) -> int:
+    """The iteration `folder`'s learner state was saved at (save_learner's extra.iteration); `manifest`: its
+    learner.json when already read. A manifest without it is a ValueError naming the file."""
+    manifest = tree_file.read_manifest(folder, LEARNER) if manifest is None else manifest
+    it = manifest.get("extra", {}).get("iteration")
+    if not isinstance(it, int):
+        raise ValueError(f"{pathlib.Path(folder) / (LEARNER + '.json')} names no iteration (extra.iteration)")
+    return it
+
+
 def _without_batch_and_impl(conf: dict) -> dict:
     """A continued run may change the env count, the physics backend and its solver budget, the matmul dtype,
     whether the critic's lr follows the KL factor, the update's epochs, minibatches and micro-batches, the optional
@@ -172,7 +182,7 @@ def _start_state(cfg: TrackerConfig, conf: dict, init_fn, ckpt_dir: pathlib.Path
         return warm_start_from_policy(cfg, init_fn, continue_from)
     if continue_from is not None:
         manifest = tree_file.read_manifest(continue_from, LEARNER)
-        it0 = int(manifest["extra"]["iteration"])
+        it0 = learner_iteration(continue_from, manifest)
         # new envs drawn with a key of their own, so a continued run does not replay the first resets
         ts = load_learner(continue_from, init_fn(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), it0)), conf,
                           num_clips=num_clips)
