@@ -6,7 +6,7 @@ import csv
 import numpy as np
 import pytest
 
-from heracles_jax import runlog, tree_file
+from heracles_jax import cli, runlog, tree_file
 from train import learner_sync
 from train.tracker import LEARNER
 
@@ -50,6 +50,8 @@ def test_missing_files_are_named(tmp_path):
     tree_file.save_tree(tmp_path, LEARNER, {"w": np.zeros(1)}, {}, extra={})
     with pytest.raises(ValueError, match="names no iteration"):
         learner_sync.sync(tmp_path)
+    with pytest.raises(SystemExit, match=r"^error: .*learner.json names no iteration"):  # the CLI: one line
+        cli.run(learner_sync.main, [str(tmp_path)])
 
 
 def test_take_baselines_takes_the_learner_states_iteration_not_the_logs(tmp_path):

@@ -15,7 +15,7 @@ import argparse
 import pathlib
 import sys
 
-from heracles_jax import runlog
+from heracles_jax import cli, runlog
 from train.tracker import CURVES, learner_iteration
 
 
@@ -49,4 +49,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli.run(main))

@@ -86,11 +86,12 @@ def save_learner(out: pathlib.Path, ts: Any, conf: dict, env_steps: int,
 
 def learner_iteration(folder: pathlib.Path, manifest: dict | None = None) -> int:
     """The iteration `folder`'s learner state was saved at (save_learner's extra.iteration); `manifest`: its
-    learner.json when already read. A manifest without it is a ValueError naming the file."""
+    learner.json when already read. A manifest without it is a BadInputError naming the file."""
     manifest = tree_file.read_manifest(folder, LEARNER) if manifest is None else manifest
     it = manifest.get("extra", {}).get("iteration")
     if not isinstance(it, int):
-        raise ValueError(f"{pathlib.Path(folder) / (LEARNER + '.json')} names no iteration (extra.iteration)")
+        raise cli.BadInputError(f"{pathlib.Path(folder) / (LEARNER + '.json')} names no iteration "
+                                "(extra.iteration)")
     return it
 
 
