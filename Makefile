@@ -12,6 +12,9 @@ JAX2ONNX ?= jax2onnx==0.17.1
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
+	@# a venv made with mujoco 3.x: its single package owns mujoco/, which mujoco 4's mujoco-core shares
+	@$(PY) -c "import importlib.metadata as m; raise SystemExit(int(m.version('mujoco').split('.')[0]) >= 4)" \
+	  2>/dev/null && $(PY) -m pip uninstall -q -y mujoco || true
 	$(PY) -m pip install -q -e '.[dev,deploy,viz]'
 	$(PY) -m pip install -q --no-deps '$(JAX2ONNX)'
 	@touch $(STAMP)

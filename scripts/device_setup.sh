@@ -4,8 +4,8 @@
 # checkout on PYTHONPATH. Usage:  source scripts/device_setup.sh
 # Files an earlier copy call parked in /tmp/carry (`cp --parents` of ignored paths: .whl/, data caches) are
 # restored into the checkout first, so that one call's upload stays under 64 MiB.
-# .whl/ = ../shared/device/make-wheels.sh (mujoco, mujoco-mjx, ...) plus, for the bench-brax stage (the machine
-# has no brax): pip download --no-deps -d .whl brax==0.14.2 jaxopt ml-collections   (0.6 MB)
+# .whl/ and the three warp parts = scripts/make_wheels.sh (mujoco, mujoco-core, mujoco-mjx at pyproject's pins,
+# brax, ...; warp-lang at the `warp` extra's pin)
 [ -d /tmp/carry ] && cp -rn /tmp/carry/. ./
 PIP=(python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/site)
 # each wheel once per machine: a later call that carries more wheels (e.g. one left out before) installs those
@@ -17,8 +17,9 @@ if [ ${#new_whl[@]} -gt 0 ]; then
 fi
 # warp-lang from the three copied parts, also on a machine whose wheels an earlier call installed
 if ls /tmp/warp_part_* >/dev/null 2>&1 && [ ! -f /tmp/site/.heracles-warp ]; then
-  cat /tmp/warp_part_* > /tmp/warp_lang-1.18.0-py3-none-manylinux_2_28_x86_64.whl
-  "${PIP[@]}" /tmp/warp_lang-1.18.0-py3-none-manylinux_2_28_x86_64.whl || return 1
+  wv=$(sed -n 's/.*"warp-lang==\([0-9.]*\)".*/\1/p' pyproject.toml)  # pip wants the wheel's own name back
+  cat /tmp/warp_part_* > "/tmp/warp_lang-$wv-py3-none-manylinux_2_28_x86_64.whl"
+  "${PIP[@]}" "/tmp/warp_lang-$wv-py3-none-manylinux_2_28_x86_64.whl" || return 1
   touch /tmp/site/.heracles-warp
 fi
 # warp's kernel cache in /tmp/hj (gpu_session.sh returns it once as warp_cache.tar.gz); one carried back in

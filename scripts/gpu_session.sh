@@ -5,7 +5,7 @@
 # continued anywhere with `python -m train.tracker --continue DIR`. Runs live in $HJ (/tmp/hj): the next
 # call on the same warm machine resumes them exactly (`--resume`); a fresh machine continues the learner
 # state in $CONTINUE (default checkpoints/tracker).
-#   STAGES     any of: bench-warp bench-jax bench-train bench-policies bench-brax bench-mj41 tracker baseline schedule
+#   STAGES     any of: bench-warp bench-jax bench-train bench-policies bench-brax model-tests tracker baseline schedule
 #              generator gen-bg
 #              mjx-push mjx-push-bg
 #              fidelity (default: tracker)
@@ -36,11 +36,9 @@
 #              MJX_IMPL its impl, MJX_SOLVERS its Newton budgets ("model 10,20": one run each); mjx-push-bg
 #              runs it in the background beside later stages with MJX_MEM of the GPU memory (default 0.25)
 #   FID        0: gen-bg runs skip their fidelity tables
-#   MJ41_IMPL  bench-mj41 (issue #13): raw + env rates under the pinned mujoco 3.17 and under the wheels carried
-#              in .whl41/ (mujoco, mujoco-core, mujoco-mjx 4.1, trimesh and pytest), in separate processes on
-#              the same card (MJ41_ORDER, default "3.17 4.1"; ENVS sizes), then the model tests under 4.1; impl jax (default) or warp (warp-lang 1.19 must be
-#              in .whl41/ or copied to /tmp/warp119_part_*: three copy calls, carry .warp119_N, cp .warp119_N/* /tmp/);
-#              MJ41_WARP_OPTIONS (4.1, warp): also the raw line with these options, e.g. run_qacc_smooth=False
+#   model-tests  the model and physics tests on this machine's jax and the carried wheels (tests/test_robot.py,
+#              test_env.py, test_eval_parity.py, test_warp.py; 23 tests, ~155 s on an H100 host; the mujoco 4.1
+#              check of issue #13, 2026-12-22); their log comes back as model-tests.log
 #   SCHEDULES  the schedule stage's from-scratch runs (name=FLAGS;...), one after the other (see the stage)
 #   BASELINES  the baseline stage's policies (Tab. 4: mlp transformer vqvae ifsq_bm ifsq_h), trained from scratch
 #              side by side into $HJ/tracker_<name> for BASE_ITERS iterations (default 643 = 253 M steps) or the
@@ -131,27 +129,6 @@ mjx_push() {  # $1: seconds. Issue #16: CR vs push size (full set, PUSH_REPEATS 
       "${extra[@]+"${extra[@]}"}" --out "$R/$out" > "$R/$out.log" 2>&1
     echo "mjx-push $sv: rc=$? ($out)"; tail -n 4 "$R/$out.log"
   done
-}
-mj41() {  # $1: seconds. Today's pin vs mujoco 4.1 (see MJ41_IMPL above), one JSON line per version and line
-  local t0 v pp
-  if [ ! -f /tmp/site41/.heracles-installed ]; then
-    ls /tmp/warp119_part_* > /dev/null 2>&1 && cat /tmp/warp119_part_* > /tmp/warp_lang-1.19.0-py3-none-manylinux_2_28_x86_64.whl
-    python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site41 .whl41/*.whl \
-      $(ls /tmp/warp_lang-1.19.0-*.whl 2>/dev/null) || return 1
-    touch /tmp/site41/.heracles-installed
-  fi
-  t0=$(date +%s)
-  for v in ${MJ41_ORDER:-3.17 4.1}; do
-    pp=/tmp/site:$PWD; [ "$v" = 4.1 ] && pp=/tmp/site41:$PWD  # not /tmp/site: its mujoco 3.17 would join the namespace
-    wo=(); [ "$v" = 4.1 ] && [ -n "${MJ41_WARP_OPTIONS:-}" ] && wo=(--warp-options $MJ41_WARP_OPTIONS)
-    PYTHONPATH=$pp timeout $(( $1 / 3 )) python3 -m train.bench --envs ${ENVS:-4096 16384} \
-      --impl "${MJ41_IMPL:-jax}" --what raw env --steps 20 "${wo[@]+"${wo[@]}"}" > "$R/bench-mj$v.log" 2>&1
-    PYTHONPATH=$pp python3 -c "import mujoco; print('mujoco', mujoco.__version__)" >> "$R/bench-mj$v.log"
-    grep '^{' "$R/bench-mj$v.log" | sed "s/^{/{\"mujoco\": \"$v\", /" | tee -a "$R/bench.jsonl"
-  done
-  PYTHONPATH=/tmp/site41:$PWD timeout $(( $1 - ($(date +%s) - t0) - 10 )) python3 -m pytest -q -p no:cacheprovider \
-    tests/test_robot.py tests/test_env.py tests/test_eval_parity.py tests/test_warp.py > "$R/tests-mj4.1.log" 2>&1
-  echo "model tests under 4.1: rc=$?"; tail -n 3 "$R/tests-mj4.1.log"
 }
 trap pack EXIT
 for stage in ${STAGES:-tracker}; do
@@ -279,8 +256,10 @@ sys.exit(0 if free >= need else 1)"; then
       GEN_PID=$!; echo "gen-bg started (pid $GEN_PID)" ;;
     mjx-push)
       mjx_push "$(( $(left) - 20 ))"; echo "mjx-push rc=$?"; tail -n 25 "$R/mjx_push.log" ;;
-    bench-mj41)
-      mj41 "$(( $(left) - 20 ))"; echo "bench-mj41 rc=$?" ;;
+    model-tests)
+      timeout $(( $(left) - 20 )) python3 -m pytest -q -p no:cacheprovider tests/test_robot.py tests/test_env.py \
+        tests/test_eval_parity.py tests/test_warp.py > "$R/model-tests.log" 2>&1
+      echo "model tests: rc=$?"; tail -n 3 "$R/model-tests.log" ;;
     mjx-push-bg)  # the same beside later stages (e.g. the tracker) on the same GPU, MJX_MEM memory share
       XLA_PYTHON_CLIENT_MEM_FRACTION=${MJX_MEM:-0.25} mjx_push "$(( $(left) - 40 ))" &
       MJX_PID=$!; echo "mjx-push started (pid $MJX_PID)" ;;
