@@ -49,11 +49,15 @@
 #              memory share of its own (the gpu-preset transformer's fused iteration takes ~51 GiB at 16,384 envs,
 #              ~14 GiB with BASE_ARGS_transformer="--grad-chunks 4"); BASE_ARGS_<name>: flags of its fresh or
 #              continued run (a --resume takes them from its config.json); the stage is skipped unless the card
-#              keeps BASE_WARP_GB (default 2) GB per run + 2 outside the shares (warp's CUDA graphs live there)
+#              keeps BASE_WARP_GB (default 2) GB per run + 2 outside the shares (warp's CUDA graphs live there);
+#              a variant of a policy gets a name of its own, <policy>_<tag>, with BASE_POLICY_<name>=<policy> and
+#              its flags, e.g. BASELINES=vqvae_g8 BASE_POLICY_vqvae_g8=vqvae BASE_ARGS_vqvae_g8="--vq-groups 8"
+#              (scripts/take_baselines.sh takes it into checkpoints/tracker_vqvae_g8/)
 set -u
 T0=$(date +%s); BUDGET=${BUDGET:-560}; HJ=${HJ:-/tmp/hj}
 left() { echo $(( BUDGET - ($(date +%s) - T0) )); }
 base_mem() { local m="BASE_MEM_$1"; echo "${!m:-${BASE_MEM:-0.4}}"; }  # a baseline's memory share
+base_policy() { local p="BASE_POLICY_$1"; echo "${!p:-$1}"; }  # a baseline's --policy (a variant names its own)
 mkdir -p "$HJ" "$OUT/res"
 R="$OUT/res"
 touch "$HJ/.call_start"  # runs not written to during this call are not packed again
@@ -223,7 +227,7 @@ sys.exit(0 if free >= need else 1)"; then
         if [ -f "$d/config.json" ]; then a=(--resume "$d")  # its config.json already holds those flags
         elif [ -f "checkpoints/tracker_$b/learner.json" ] && [[ " ${BASE_FRESH:-} " != *" $b "* ]]; then
           a=(--continue "checkpoints/tracker_$b" --out "$d" ${extra[@]+"${extra[@]}"})
-        else a=(--preset gpu --policy "$b" --motions data_cache/train_real.npz --impl "${IMPL:-warp}" --out "$d"
+        else a=(--preset gpu --policy "$(base_policy "$b")" --motions data_cache/train_real.npz --impl "${IMPL:-warp}" --out "$d"
                 ${extra[@]+"${extra[@]}"}); fi
         XLA_PYTHON_CLIENT_MEM_FRACTION=$(base_mem "$b") timeout $(( tl + 40 )) python3 -m train.tracker "${a[@]}" \
           --iterations "${BASE_ITERS:-643}" --time-limit "$tl" >> "$R/train_$b.log" 2>&1 &

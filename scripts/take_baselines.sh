@@ -21,10 +21,13 @@ mkdir -p "$tmp/res"; [ -f "$tmp/results.tar.gz" ] && tar xzf "$tmp/results.tar.g
 shopt -s nullglob
 # the baselines: every tracker policy but the shipped iFSQ (train/tracker_policies.py, one list)
 baselines=" $("$PY" -c "from train.tracker_policies import POLICIES; print(' '.join(p for p in POLICIES if p != 'ifsq'))") "
+is_baseline() {  # a baseline policy, or a variant of one named <policy>_<tag> (gpu_session.sh's BASE_POLICY_<name>)
+  local p; for p in $baselines; do [[ "$1" == "$p" || "$1" == "${p}_"* ]] && return 0; done; return 1
+}
 taken=0 summary=()
 for js in "$tmp"/*_learner.json; do
   name=$(basename "$js" _learner.json)
-  case "$baselines" in *" $name "*) ;; *) echo "skip $name (not a baseline)"; continue ;; esac
+  is_baseline "$name" || { echo "skip $name (not a baseline)"; continue; }
   d=checkpoints/tracker_$name res=$tmp/res/tracker_$name
   for f in metrics.csv config.json; do
     [ -f "$res/$f" ] || { echo "error: $src holds ${name}_learner.json but no tracker_$name/$f in results.tar.gz" >&2; exit 1; }

@@ -54,9 +54,12 @@ def test_missing_files_are_named(tmp_path):
         cli.run(learner_sync.main, [str(tmp_path)])
 
 
-def test_take_baselines_takes_the_learner_states_iteration_not_the_logs(tmp_path):
+@pytest.mark.parametrize("name,policy", [("mlp", "mlp"), ("vqvae_g8", "vqvae")], ids=["policy", "variant"])
+def test_take_baselines_takes_the_learner_states_iteration_not_the_logs(tmp_path, name, policy):
     """scripts/take_baselines.sh on a call's files whose metrics ran past the returned learner state: the folder
-    gets the learner, the log cut back to it, and no deploy file (the run is short of its target)."""
+    gets the learner, the log cut back to it, and no deploy file (the run is short of its target). A variant
+    (<policy>_<tag>, gpu_session.sh's BASE_POLICY_<name>) is taken into a folder of its own; the FT sibling's
+    learner (ft_) is not a baseline and is skipped."""
     import json
     import os
     import pathlib
@@ -66,20 +69,22 @@ def test_take_baselines_takes_the_learner_states_iteration_not_the_logs(tmp_path
 
     root = pathlib.Path(__file__).resolve().parents[1]
     files, work = tmp_path / "files", tmp_path / "work"
-    run = tmp_path / "res" / "tracker_mlp"
+    run = tmp_path / "res" / f"tracker_{name}"
     _folder(run, 20, [10, 20, 30])
-    (run / "config.json").write_text(json.dumps({"policy": "mlp", "iterations": 40}))
+    (run / "config.json").write_text(json.dumps({"policy": policy, "iterations": 40}))
     files.mkdir()
     for f in run.glob("learner.*"):
-        f.rename(files / f"mlp_{f.name}")
+        (files / f"ft_{f.name}").write_bytes(f.read_bytes())
+        f.rename(files / f"{name}_{f.name}")
     with tarfile.open(files / "results.tar.gz", "w:gz") as tar:
-        tar.add(run, arcname="tracker_mlp")
+        tar.add(run, arcname=f"tracker_{name}")
     work.mkdir()
     env = {**os.environ, "PY": sys.executable, "PYTHONPATH": str(root)}
     done = subprocess.run(["bash", str(root / "scripts/take_baselines.sh"), str(files)], cwd=work, env=env,
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert "mlp: iteration 20 of 40" in done.stdout and "dropped 1 metrics rows" in done.stderr
-    d = work / "checkpoints/tracker_mlp"
+    assert f"{name}: iteration 20 of 40" in done.stdout and "dropped 1 metrics rows" in done.stderr
+    assert "skip ft (not a baseline)" in done.stdout and not (work / "checkpoints/tracker_ft").exists()
+    d = work / f"checkpoints/tracker_{name}"
     assert _iterations(d) == [10.0, 20.0]
     assert learner_sync.learner_iteration(d) == 20 and not (d / "policy.msgpack").exists()
