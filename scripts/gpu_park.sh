@@ -3,8 +3,9 @@
 # "Running on a GPU machine"), and put them back before committing. Run from the project root.
 #   scripts/gpu_park.sh selfcontained   the learner state, the 253 M policy, checkpoints/tab6_cpu's weights,
 #                                       docs/results and the wheels a GPU call does not need (pyopengl, glfw,
-#                                       flask): 11.9 MB tracked, so that .whl/ (35 MB) and both data caches
-#                                       (17 MB) can travel (64.4 of the 67.1 MB)
+#                                       flask, in a .whl/ of the shared 3.17 recipe): 11.9 MB tracked, so that
+#                                       .whl/ (18 MB from scripts/make_wheels.sh) and both data caches (17 MB)
+#                                       can travel
 #   scripts/gpu_park.sh campaign        the 253 M policy, checkpoints/tab6_cpu's weights, docs/results (the learner state of
 #                                       checkpoints/tracker stays): 32 MB tracked, for a call that carries nothing
 #   scripts/gpu_park.sh baseline [NAME...]  selfcontained, and also the learner states and deploy files of the
