@@ -3,7 +3,7 @@
 # but no MuJoCo, MJX or brax), at the versions pyproject.toml pins, into ignored folders of the checkout. Run
 # from the project root.
 #   .whl/             mujoco, mujoco-core, mujoco-mjx (pyproject's pins), brax and its small pure-python needs
-#                     (jaxopt, ml-collections), tensorboardX and trimesh (mujoco-mjx imports it): ~37 MB
+#                     (jaxopt, ml-collections), tensorboardX and trimesh (mujoco-mjx imports it): 18 MB at 4.1
 #   .warp1..3/        warp-lang at mujoco-mjx's pin (pyproject's `warp` extra) in three parts under the 64 MiB
 #                     upload limit (../shared/device/make-warp-parts.sh); each goes to the machine in a copy
 #                     call of its own (carry .warpN, `cp .warpN/* /tmp/`), and scripts/device_setup.sh joins them
