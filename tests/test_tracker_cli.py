@@ -162,6 +162,47 @@ def test_continue_from_learner_state_keeps_training_continuous(tmp_path, monkeyp
     assert (b.out / f"{tracker.LEARNER}.json").is_file() and (b.out / "policy.msgpack").is_file()
 
 
+def test_resume_before_the_first_checkpoint_begins_as_the_run_began(tmp_path, monkeypatch):
+    # a --continue run that died before its first checkpoint (here in build, as a missing generator file did
+    # on the GPU) leaves config.json behind; --resume must continue from the source's learner state again,
+    # not train from scratch with the source's config (which silently cost a 555 s GPU call)
+    import shutil
+
+    monkeypatch.setattr(tracker, "build", _toy_build)
+    src = tmp_path / "src"
+    a = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "3", "--out", str(src)])
+    tracker.train(a.cfg, src, quiet=True)
+    b = tracker.parse(["--continue", str(src), "--iterations", "9", "--out", str(tmp_path / "next")])
+
+    def dies(*args, **kwargs):
+        raise RuntimeError("checkpoints/generator: no generator.msgpack")
+
+    monkeypatch.setattr(tracker, "build", dies)
+    with pytest.raises(RuntimeError):
+        tracker.train(b.cfg, b.out, quiet=True, continue_from=b.continue_from)
+    assert (b.out / "config.json").is_file() and not (b.out / "ckpt").exists()
+    assert json.loads((b.out / tracker.START).read_text()) == dict(continue_from=str(src), grow=False)
+    monkeypatch.setattr(tracker, "build", _toy_build)
+    r = tracker.parse(["--resume", str(b.out)])
+    ts = tracker.train(r.cfg, r.out, resume=True, quiet=True, time_limit=0.0)
+    assert int(ts.iteration) == 4  # the source's 3 + 1, not 1
+    src_rows = runlog.CsvLog(src / "metrics.csv", resume=True).read()["iteration"]
+    rows = runlog.CsvLog(b.out / "metrics.csv", resume=True).read()["iteration"]
+    np.testing.assert_array_equal(rows, list(src_rows) + [4])  # the source's curve goes on
+    # a fresh run resumed before its first checkpoint starts from iteration 0, as it began
+    f = tracker.parse(["--policy", "mlp", "--envs", "16", "--iterations", "5", "--out", str(tmp_path / "fresh")])
+    monkeypatch.setattr(tracker, "build", dies)
+    with pytest.raises(RuntimeError):
+        tracker.train(f.cfg, f.out, quiet=True)
+    monkeypatch.setattr(tracker, "build", _toy_build)
+    assert int(tracker.train(f.cfg, f.out, resume=True, quiet=True, time_limit=0.0).iteration) == 1
+    # a folder from before start.json, with a curve but no checkpoint, may have been continued: refused
+    shutil.rmtree(b.out / "ckpt")
+    (b.out / tracker.START).unlink()
+    with pytest.raises(SystemExit, match="no checkpoint in .* and no start.json"):
+        tracker.train(r.cfg, r.out, resume=True, quiet=True, time_limit=0.0)
+
+
 def test_continue_refuses_another_config(tmp_path, monkeypatch):
     from heracles_jax import tree_file
 

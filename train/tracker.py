@@ -231,6 +231,34 @@ def _prepare_out(out: pathlib.Path, resume: bool, overwrite: bool, continue_from
             shutil.copyfile(src_csv, out / "metrics.csv")
 
 
+START = "start.json"  # how a run in --out began: {"continue_from": DIR or null, "grow": bool}
+
+
+def _resume_source(out: pathlib.Path, resume: bool, continue_from: pathlib.Path | None, grow: bool
+                   ) -> tuple[pathlib.Path | None, bool]:
+    """(continue_from, grow) of this call (`train` records how a new run began in out/start.json). A --resume of
+    a run that stopped before its first checkpoint begins the same way again: a continued run from its
+    source's learner state (not from scratch with the source's config), a fresh one from scratch."""
+    if not resume:
+        return continue_from, grow
+    if checkpoint.latest_step(out / "ckpt") is not None:
+        return None, grow
+    start = out / START
+    if not start.is_file():
+        if (out / "metrics.csv").is_file():  # a run from before start.json: it may have been a continued one
+            raise SystemExit(f"--resume {out}: no checkpoint in {out / 'ckpt'} and no {START} saying how the "
+                             f"run began; start it again with its first command (and --overwrite)")
+        print(f"--resume {out}: no checkpoint yet, so the run starts from iteration 0 with its config", flush=True)
+        return None, grow
+    began = json.loads(start.read_text())
+    if began.get("continue_from") is None:
+        print(f"--resume {out}: no checkpoint yet, so the run starts again from iteration 0", flush=True)
+        return None, grow
+    src = pathlib.Path(began["continue_from"])
+    print(f"--resume {out}: no checkpoint yet, so it continues again from {src} (as it began)", flush=True)
+    return src, bool(began.get("grow", False))
+
+
 def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bool = False,
           overwrite: bool = False, time_limit: float | None = None,
           continue_from: pathlib.Path | None = None, grow: bool = False) -> Any:
@@ -241,7 +269,11 @@ def train(cfg: TrackerConfig, out: pathlib.Path, resume: bool = False, quiet: bo
     t_call = time.perf_counter()
     continue_from = None if continue_from is None else pathlib.Path(continue_from)
     ckpt_dir = out / "ckpt"
+    continue_from, grow = _resume_source(out, resume, continue_from, grow)
     _prepare_out(out, resume, overwrite, continue_from)
+    if not resume:
+        src = None if continue_from is None else str(continue_from)
+        (out / START).write_text(json.dumps(dict(continue_from=src, grow=grow)))
     conf = checkpoint.config_to_dict(cfg)
     (out / "config.json").write_text(json.dumps(conf, indent=2))
     order = recorded_clip_order(continue_from) if continue_from is not None else None
