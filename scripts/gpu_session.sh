@@ -11,7 +11,8 @@
 #              fidelity (default: tracker)
 #   ENVS       benchmark batch sizes (default "4096 16384");  IMPL  tracker impl (default warp)
 #   ITERS      tracker iterations target (default 100000: the time limit ends the run)
-#   DTYPE      tracker matmul dtype when it starts from $CONTINUE (default float32)
+#   DTYPE      tracker matmul dtype when it starts from $CONTINUE (default: the learner state's, float32 for
+#              the shipped tracker; bfloat16 is the gpu preset's for new iFSQ runs)
 #   TRACKER_FLAGS  more train.tracker flags when it starts from $CONTINUE (e.g. --critic-lr-fixed)
 #   FT_FLAGS   when set, the tracker stage also runs a second continuation from $CONTINUE beside the first
 #              (FT2_FLAGS / FT2_MEM: a third, into $HJ/tracker_ft2, returned as ft2_learner.*),
@@ -191,7 +192,7 @@ for stage in ${STAGES:-tracker}; do
     tracker)
       if [ -f "$HJ/tracker/config.json" ]; then args=(--resume "$HJ/tracker")
       else args=(--continue "${CONTINUE:-checkpoints/tracker}" --out "$HJ/tracker" --impl "${IMPL:-warp}"
-                 --dtype "${DTYPE:-float32}" ${TRACKER_FLAGS:-}); fi
+                 ${DTYPE:+--dtype "$DTYPE"} ${TRACKER_FLAGS:-}); fi
       tl=$(( $(left) - ${RESERVE:-45} ))
       FT_PIDS=()
       for sib in ft ft2; do  # sibling runs beside it from the same start (FT_FLAGS, FT2_FLAGS: e.g. --generator ...)

@@ -104,6 +104,13 @@ def test_bench_ppo_schedule_flag():
     assert (fast.ppo.num_epochs, fast.ppo.num_minibatches) == (2, 8)
     assert (base.ppo.num_epochs, base.ppo.num_minibatches) == (5, 4)  # the paper's schedule stays the preset
     assert dataclasses.replace(fast, ppo=base.ppo) == base
+    # --dtype preset (the default): the preset's own, bf16 heads for the gpu iFSQ tracker only
+    assert bench.train_config(64, "jax", "gpu", "preset").net.dtype == "bfloat16" == \
+        bench.train_config(64, "jax", "paper", "preset").net.dtype
+    assert base.net.dtype == "float32" and bench.train_config(64, "jax", "smoke", "preset").net.dtype == "float32"
+    assert {p: bench.train_config(64, "jax", "gpu", "preset", policy=p).net.dtype
+            for p in ("mlp", "transformer", "vqvae", "ifsq_bm", "ifsq_h")} == dict.fromkeys(
+        ("mlp", "transformer", "vqvae", "ifsq_bm", "ifsq_h"), "float32")
     assert bench.profile_name(fast, "bfloat16", "default") == "bfloat16_default_e2m8"
     tf = bench.train_config(64, "jax", "gpu", "float32", policy="transformer", grad_chunks=4)
     assert tf.ppo.grad_chunks == 4 and bench.profile_name(tf, "float32", "default") == \

@@ -58,11 +58,13 @@ def train_config(num_envs: int, impl: str, preset: str, dtype: str, motions: Seq
                  encoder_precision: str = "default",
                  schedule: tuple[int, int] | None = None, policy: str = "ifsq",
                  grad_chunks: int = 1) -> tracker.TrackerConfig:
-    """The preset's tracker config of `policy` (train.tracker --policy) at this batch, impl and dtype;
+    """The preset's tracker config of `policy` (train.tracker --policy) at this batch, impl and dtype ("preset":
+    the preset's own);
     `schedule` = (epochs, minibatches) replaces the preset's PPO schedule (train.tracker --ppo-schedule),
     `grad_chunks` its micro-batches (--grad-chunks)."""
     cfg = tracker.TrackerConfig.preset_config(preset, policy)
-    net = dataclasses.replace(cfg.net, dtype=dtype, encoder_precision=encoder_precision)
+    net = dataclasses.replace(cfg.net, dtype=cfg.net.dtype if dtype == "preset" else dtype,
+                              encoder_precision=encoder_precision)
     ppo = dataclasses.replace(cfg.ppo, num_envs=num_envs, grad_chunks=grad_chunks)
     if schedule is not None:
         ppo = dataclasses.replace(ppo, num_epochs=schedule[0], num_minibatches=schedule[1])
@@ -112,7 +114,7 @@ def _raw_lines(n: int, impl: str, a: argparse.Namespace, device: str) -> dict:
     return raw
 
 
-def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "float32", iterations: int = 5,
+def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "preset", iterations: int = 5,
                 motions: Sequence[str] = (), log_every: int = 10, phases: bool = True,
                 encoder_precision: str = "default", init_policy: str | None = None,
                 profile: str | None = None, schedule: tuple[int, int] | None = None,
@@ -121,6 +123,7 @@ def bench_train(num_envs: int, impl: str, preset: str = "gpu", dtype: str = "flo
     `init_policy` (a run folder with policy.msgpack) starts from a trained actor, where the first-minibatch
     KL (rollout vs update forward pass of the same params) is worth reading."""
     cfg = train_config(num_envs, impl, preset, dtype, motions, encoder_precision, schedule, policy, grad_chunks)
+    dtype = cfg.net.dtype
     env, _, init_fn, iteration_fn, actor, _, *phase_fns = tracker.build(cfg, phases=phases)
     usage = tracker.code_usage_fn(actor, cfg)
     if init_policy:
@@ -216,8 +219,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--dr", action="store_true", help="randomize friction and CoM in the raw benchmark")
     p.add_argument("--preset", default=None, choices=["smoke", "gpu", "paper"],
                    help="tracker preset of the training line (default: gpu, smoke on the CPU)")
-    p.add_argument("--dtype", nargs="+", default=["float32"], choices=["float32", "bfloat16"],
-                   help="matmul dtype(s) of the training line")
+    p.add_argument("--dtype", nargs="+", default=["preset"], choices=["preset", "float32", "bfloat16"],
+                   help="matmul dtype(s) of the training line (default: the preset's, bf16 heads for gpu iFSQ)")
     p.add_argument("--iterations", type=int, default=5, help="timed PPO iterations")
     p.add_argument("--no-phases", action="store_true", help="time the fused iteration only (3 fewer compiles)")
     p.add_argument("--ppo-schedule", nargs="+", type=parse_schedule, default=[None], metavar="E,M",

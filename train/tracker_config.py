@@ -49,12 +49,21 @@ class TrackerConfig:
         if name == "gpu":
             return cls(preset=name, policy=policy, iterations=3000, checkpoint_every=200, log_every=10,
                        env=EnvConfig.gpu(**obs), ppo=dataclasses.replace(ppo.PPOConfig.gpu(), num_envs=16384),
-                       net=networks.TrackerNetConfig.gpu(kind), sampler=sampler_lib.SamplerConfig())
+                       net=dataclasses.replace(networks.TrackerNetConfig.gpu(kind), dtype=preset_dtype(policy)),
+                       sampler=sampler_lib.SamplerConfig())
         if name == "paper":
             return cls(preset=name, policy=policy, iterations=100_000, checkpoint_every=1000, log_every=50,
                        env=EnvConfig.paper(**obs), ppo=ppo.PPOConfig.paper(),
-                       net=networks.TrackerNetConfig.paper(kind), sampler=sampler_lib.SamplerConfig())
+                       net=dataclasses.replace(networks.TrackerNetConfig.paper(kind), dtype=preset_dtype(policy)),
+                       sampler=sampler_lib.SamplerConfig())
         raise ValueError(f"unknown preset {name!r} (smoke | gpu | paper)")
+
+
+def preset_dtype(policy: str) -> str:
+    """The gpu and paper presets' matmul dtype. bf16 heads for the iFSQ tracker: from scratch at the paper's
+    5 × 4 schedule on one H100 they learn as much per env step as float32 and take 18 % more env steps per
+    second (README, Benchmarks, 2026-12-22). The Tab. 4 policies keep float32, as their rows were trained."""
+    return "bfloat16" if policy == "ifsq" else "float32"
 
 
 def config_from_dict(d: dict) -> TrackerConfig:
