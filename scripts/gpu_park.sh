@@ -6,8 +6,9 @@
 #                                       flask, in a .whl/ of the shared 3.17 recipe): 11.9 MB tracked, so that
 #                                       .whl/ (18 MB from scripts/make_wheels.sh) and both data caches (17 MB)
 #                                       can travel
-#   scripts/gpu_park.sh campaign        the 253 M policy, checkpoints/tab6_cpu's weights, docs/results (the learner state of
-#                                       checkpoints/tracker stays): 32 MB tracked, for a call that carries nothing
+#   scripts/gpu_park.sh campaign        what `baseline` parks but checkpoints/tracker's learner state (its deploy
+#                                       file goes too: the tracker stage writes a new one): 24 MB tracked, so that
+#                                       .whl/ and data_cache/train_real_floor.npz can travel in the same call
 #   scripts/gpu_park.sh baseline [NAME...]  selfcontained, and also the learner states and deploy files of the
 #                                       baselines (checkpoints/tracker_<x>/, issue #14) except those of the NAMEs,
 #                                       whose learner states a `STAGES=baseline` call continues (--continue)
@@ -21,15 +22,17 @@ big="checkpoints/tracker_ifsq_253M/policy.msgpack checkpoints/tab6_cpu/generator
 learner="checkpoints/tracker/learner.000.msgpack checkpoints/tracker/learner.001.msgpack"
 park() { for f in "$@"; do [ -f "$f" ] || continue; mkdir -p "$P/$(dirname "$f")"; mv "$f" "$P/$f"; done; }
 selfcontained() { park $big $learner; park $(ls .whl/*.whl | grep -E '/(pyopengl|glfw|flask)' || true); }
+baselines_but() {  # the baselines' learner states and deploy files, except those of the names given
+  for d in checkpoints/tracker_*/; do
+    name=$(basename "$d"); name=${name#tracker_}
+    [[ " $* " == *" $name "* ]] || park "$d"learner.* "$d"policy.msgpack
+  done
+}
 case "${1:-}" in
   selfcontained) selfcontained ;;
-  campaign) park $big ;;
-  baseline)
-    shift; selfcontained
-    for d in checkpoints/tracker_*/; do
-      name=$(basename "$d"); name=${name#tracker_}
-      [[ " $* " == *" $name "* ]] || park "$d"learner.* "$d"policy.msgpack
-    done ;;
+  campaign) park $big checkpoints/tracker/policy.msgpack; park $(ls .whl/*.whl | grep -E '/(pyopengl|glfw|flask)' || true)
+            baselines_but ;;
+  baseline) shift; selfcontained; baselines_but "$@" ;;
   restore) [ -d "$P" ] && (cd "$P" && find . -type f) | while read -r f; do mkdir -p "$(dirname "$f")"; mv "$P/$f" "$f"; done ;;
   *) echo "usage: $0 selfcontained|campaign|baseline [NAME...]|restore" >&2; exit 2 ;;
 esac
