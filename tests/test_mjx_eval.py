@@ -10,6 +10,7 @@ import dataclasses
 import os
 import pathlib
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -31,6 +32,7 @@ WINDOW_TOL = 0.10  # per-window CR (fraction)
 WINDOW_FLIPS = 0.15  # share of windows (at least 1 per group) allowed beyond WINDOW_TOL, or falling in one only
 SET_TOL = 0.02  # set CR without pushes: 2 points (issue #16)
 PUSHED_SET_TOL = 0.05  # under pushes a 3 s window either falls or not: 24 windows, a flip moves CR ~1 point
+NUDGE, FLOOR_DRAWS = 1e-3, 2  # rad: the chaos floor's perturbation of every joint of the first state, draws
 
 
 def short_sets(names=("full", "discretized")) -> dict:
@@ -68,39 +70,74 @@ def _mjx(sets, tracker, generator=None, num_envs=None) -> tuple[list, list[dict]
     return jobs, res
 
 
+class NudgedRunner(Runner):
+    """The CPU evaluator with every joint of each episode's first state moved by N(0, NUDGE) rad (one stream
+    seeded with `draw` over the jobs in order): CPU against it is the chaos floor of a comparison."""
+
+    def __init__(self, *args, draw: int = 0, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._rng = np.random.default_rng(draw)
+
+    def _start(self, clip, init_qpos):
+        super()._start(clip, init_qpos)
+        self.data.qpos[7:] += self._rng.normal(0.0, NUDGE, self.data.qpos[7:].shape)
+        mujoco.mj_forward(self.model, self.data)
+
+
 @pytest.fixture(scope="module")
 def tracker_runs(sets, tracker):
     jobs, mjx = _mjx(sets, tracker)
     return jobs, mjx, _cpu(Runner(tracker), jobs)
 
 
-def check_rows(rows):
+def chaos_floor(cpu, make_runner, jobs, draws: int = FLOOR_DRAWS) -> dict:
+    """The pushed jobs' chaos floor, keyed by (set, push): the largest fall flips and mean per-window |Δ| of
+    CPU against `draws` nudged CPU runs (`make_runner(draw)` a NudgedRunner)."""
+    pushed, floor = [j for j in jobs if j.push], {}
+    for d in range(draws):
+        rows = mjx_agreement.compare(cpu, _cpu(make_runner(d), pushed), window_tol=100 * WINDOW_TOL)
+        print(f"chaos floor, draw {d} (CPU vs CPU, joints nudged by N(0, {NUDGE:g}) rad):\n"
+              + mjx_agreement.table(rows, 100 * WINDOW_TOL))
+        for r in rows:
+            f = floor.setdefault((r["set"], r["push"]), dict(fall_flips=0, window_mean_abs=0.0))
+            f["fall_flips"] = max(f["fall_flips"], r["fall_flips"])
+            f["window_mean_abs"] = max(f["window_mean_abs"], r["window_mean_abs"])
+    return floor
+
+
+def check_rows(rows, floor):
     """Set CR within SET_TOL (PUSHED_SET_TOL under pushes). Without pushes the loops are the same and at most
     WINDOW_FLIPS of the windows may differ by more than WINDOW_TOL. Under pushes a window is a bifurcation
-    (2.5 m/s kicks: most windows fall) and the fall's moment moves by tenths of a second between the CPU and
-    MJX physics, so a window's CR differs by 10-20 points when both fall (measured 2026-12-20: 1 and 5 of 24
-    windows over WINDOW_TOL with the tracker and with Heracles, same mean |Δ| of 3.7-3.8): there at most
-    WINDOW_FLIPS of the windows may fall in one simulator only, and the mean per-window |Δ| stays under half
-    of WINDOW_TOL (a push at another time or in another direction would move both)."""
+    and the fall's moment moves by tenths of a second with any drift, so a window's CR differs by 10-40 points
+    when one simulator falls: how many do depends on the tracker (how many windows sit near their fall
+    threshold), not only on the evaluators. The pushed rows are therefore held to the CPU's own chaos floor
+    (`chaos_floor`): at most max(WINDOW_FLIPS of the windows, its flips + 3) windows falling in one simulator
+    only, and a mean per-window |Δ| under max(WINDOW_TOL / 2, its mean + 3 points). Measured 2026-12-22 with
+    the 3,690 tracker, 24 windows, one draw each: Heracles CPU vs MJX 7 flips, mean |Δ| 7.1; its floor 2-5
+    flips, 3.4-7.2 at 1e-6 and 1e-4 rad (12 draws), 4-5 and 4.3-6.0 at 1e-3 (4), 5-7 and 5.5-8.9 at 1e-2 (4);
+    the tracker alone 1 and 2.9 against 0-3 and 2.1-4.4. Pushes at another time or in another direction in
+    one simulator would decorrelate the windows: about 12 flips and a mean |Δ| near 20."""
     for r in rows:
         bound = max(1, int(WINDOW_FLIPS * r["windows"]))
         assert abs(r["delta"]) <= 100 * (PUSHED_SET_TOL if r["push"] else SET_TOL), r
         if r["push"]:
-            assert r["fall_flips"] <= bound and r["window_mean_abs"] <= 100 * WINDOW_TOL / 2, r
+            f = floor[(r["set"], r["push"])]
+            assert r["fall_flips"] <= max(bound, f["fall_flips"] + 3), (r, f)
+            assert r["window_mean_abs"] <= max(100 * WINDOW_TOL / 2, f["window_mean_abs"] + 3), (r, f)
         else:
             assert r["windows_over_tol"] <= bound, r
 
 
-def _check_agreement(cpu, mjx):
+def _check_agreement(cpu, mjx, floor):
     rows = mjx_agreement.compare(cpu, mjx, window_tol=100 * WINDOW_TOL)
     print("\n" + mjx_agreement.table(rows, 100 * WINDOW_TOL))
-    check_rows(rows)
+    check_rows(rows, floor)
     return rows
 
 
-def test_tracker_cr_agrees(tracker_runs):
+def test_tracker_cr_agrees(tracker_runs, tracker):
     jobs, mjx, cpu = tracker_runs
-    rows = _check_agreement(cpu, mjx)
+    rows = _check_agreement(cpu, mjx, chaos_floor(cpu, lambda d: NudgedRunner(tracker, draw=d), jobs))
     assert {(r["set"], r["push"]) for r in rows} == {("full", 0.0), ("discretized", 0.0), ("full", PUSH)}
     pushed = next(r for r in rows if r["push"] == PUSH)
     assert pushed["windows"] == PUSH_REPEATS * 6

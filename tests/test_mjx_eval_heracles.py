@@ -7,7 +7,7 @@ import pathlib
 
 import numpy as np
 import pytest
-from test_mjx_eval import PUSH, TRACKER, WINDOW_TOL, _cpu, _mjx, check_rows, short_sets
+from test_mjx_eval import PUSH, TRACKER, WINDOW_TOL, NudgedRunner, _cpu, _mjx, chaos_floor, check_rows, short_sets
 
 from eval import heracles as hz
 from eval import mjx_agreement
@@ -24,15 +24,16 @@ def heracles_runs():
     jobs, mjx = _mjx(short_sets(["full"]), tracker, gen)
     base = Runner(tracker)
     planner = hz.Planner(gen, base.observer)
-    return jobs, mjx, _cpu(Runner(tracker, planner, share=base), jobs)
+    cpu = _cpu(Runner(tracker, planner, share=base), jobs)
+    return jobs, mjx, cpu, chaos_floor(cpu, lambda d: NudgedRunner(tracker, planner, share=base, draw=d), jobs)
 
 
 def test_heracles_cr_agrees(heracles_runs):
-    jobs, mjx, cpu = heracles_runs
+    jobs, mjx, cpu, floor = heracles_runs
     rows = mjx_agreement.compare(cpu, mjx, window_tol=100 * WINDOW_TOL)
     print("\n" + mjx_agreement.table(rows, 100 * WINDOW_TOL))
     assert {r["push"] for r in rows} == {0.0, PUSH}
-    check_rows(rows)
+    check_rows(rows, floor)
     for a, b in zip(cpu, mjx):
         assert a["replans"] == -(-a["simulated"] // 2) and b["replans"] == -(-b["simulated"] // 2)
         np.testing.assert_allclose(a["errors"][:10, :3], b["errors"][:10, :3], atol=0.06, err_msg=a["clip"])
