@@ -114,9 +114,9 @@ def check_rows(rows, floor):
     (`chaos_floor`): at most max(WINDOW_FLIPS of the windows, its flips + 3) windows falling in one simulator
     only, and a mean per-window |Δ| under max(WINDOW_TOL / 2, its mean + 3 points). Measured 2026-12-22 with
     the 3,690 tracker, 24 windows, one draw each: Heracles CPU vs MJX 7 flips, mean |Δ| 7.1; its floor 2-5
-    flips, 3.4-7.2 at 1e-6 and 1e-4 rad (12 draws), 4-5 and 4.3-6.0 at 1e-3 (4), 5-7 and 5.5-8.9 at 1e-2 (4);
-    the tracker alone 1 and 2.9 against 0-3 and 2.1-4.4. Pushes at another time or in another direction in
-    one simulator would decorrelate the windows: about 12 flips and a mean |Δ| near 20."""
+    flips, 3.4-7.2 at 1e-6 and 1e-4 rad (12 draws), 4-5 and 4.0-6.1 at 1e-3 (6), 1-6 and 5.5-8.9 at 1e-2 (4);
+    the tracker alone 1 and 2.9 against 0-3 and 2.1-4.4. Decorrelated pushes fail it: CPU against CPU with
+    the pushes' directions redrawn flips 11-17 windows, mean |Δ| 22.6-33.7, set CR only -3.5 to -9.3."""
     for r in rows:
         bound = max(1, int(WINDOW_FLIPS * r["windows"]))
         assert abs(r["delta"]) <= 100 * (PUSHED_SET_TOL if r["push"] else SET_TOL), r
