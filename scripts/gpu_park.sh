@@ -7,8 +7,9 @@
 #                                       .whl/ (18 MB from scripts/make_wheels.sh) and both data caches (17 MB)
 #                                       can travel
 #   scripts/gpu_park.sh campaign        what `baseline` parks but checkpoints/tracker's learner state (its deploy
-#                                       file goes too: the tracker stage writes a new one): 29.7 MB tracked, 20 MB of it that state, so
-#                                       .whl/ and data_cache/train_real_floor.npz can travel in the same call
+#                                       file goes too: the tracker stage writes a new one): 29.7 MB tracked, 20 MB
+#                                       of it that state, so that .whl/ and data_cache/train_real_floor.npz can
+#                                       travel in the same call
 #   scripts/gpu_park.sh baseline [NAME...]  selfcontained, and also the learner states and deploy files of the
 #                                       baselines (checkpoints/tracker_<x>/, issue #14) except those of the NAMEs,
 #                                       whose learner states a `STAGES=baseline` call continues (--continue)
