@@ -22,7 +22,8 @@ big="checkpoints/tracker_ifsq_253M/policy.msgpack checkpoints/tab6_cpu/generator
   $(ls docs/results/*.json.gz 2>/dev/null || true)"
 learner="checkpoints/tracker/learner.000.msgpack checkpoints/tracker/learner.001.msgpack"
 park() { for f in "$@"; do [ -f "$f" ] || continue; mkdir -p "$P/$(dirname "$f")"; mv "$f" "$P/$f"; done; }
-selfcontained() { park $big $learner; park $(ls .whl/*.whl | grep -E '/(pyopengl|glfw|flask)' || true); }
+spare_wheels() { park $(ls .whl/*.whl | grep -E '/(pyopengl|glfw|flask)' || true); }  # no GPU call needs them
+selfcontained() { park $big $learner; spare_wheels; }
 baselines_but() {  # the baselines' learner states and deploy files, except those of the names given
   for d in checkpoints/tracker_*/; do
     name=$(basename "$d"); name=${name#tracker_}
@@ -31,8 +32,7 @@ baselines_but() {  # the baselines' learner states and deploy files, except thos
 }
 case "${1:-}" in
   selfcontained) selfcontained ;;
-  campaign) park $big checkpoints/tracker/policy.msgpack; park $(ls .whl/*.whl | grep -E '/(pyopengl|glfw|flask)' || true)
-            baselines_but ;;
+  campaign) park $big checkpoints/tracker/policy.msgpack; spare_wheels; baselines_but ;;
   baseline) shift; selfcontained; baselines_but "$@" ;;
   restore) [ -d "$P" ] && (cd "$P" && find . -type f) | while read -r f; do mkdir -p "$(dirname "$f")"; mv "$P/$f" "$f"; done ;;
   *) echo "usage: $0 selfcontained|campaign|baseline [NAME...]|restore" >&2; exit 2 ;;

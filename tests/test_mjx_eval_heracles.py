@@ -7,10 +7,9 @@ import pathlib
 
 import numpy as np
 import pytest
-from test_mjx_eval import PUSH, TRACKER, WINDOW_TOL, NudgedRunner, _cpu, _mjx, chaos_floor, check_rows, short_sets
+from test_mjx_eval import PUSH, TRACKER, NudgedRunner, _check_agreement, _cpu, _mjx, chaos_floor, short_sets
 
 from eval import heracles as hz
-from eval import mjx_agreement
 from eval.policy import load_generator, load_tracker
 from eval.rollout import Runner
 
@@ -30,10 +29,8 @@ def heracles_runs():
 
 def test_heracles_cr_agrees(heracles_runs):
     jobs, mjx, cpu, floor = heracles_runs
-    rows = mjx_agreement.compare(cpu, mjx, window_tol=100 * WINDOW_TOL)
-    print("\n" + mjx_agreement.table(rows, 100 * WINDOW_TOL))
+    rows = _check_agreement(cpu, mjx, floor)
     assert {r["push"] for r in rows} == {0.0, PUSH}
-    check_rows(rows, floor)
     for a, b in zip(cpu, mjx):
         assert a["replans"] == -(-a["simulated"] // 2) and b["replans"] == -(-b["simulated"] // 2)
         np.testing.assert_allclose(a["errors"][:10, :3], b["errors"][:10, :3], atol=0.06, err_msg=a["clip"])
